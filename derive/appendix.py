@@ -527,7 +527,12 @@ def _inverse(K: sp.Matrix) -> sp.Matrix:
 
 
 def printed_hub_forces(blades: Sequence[int], n_modes: int) -> dict[str, sp.Matrix]:
-    """Eqs. (13a), (13b), (23a), (24b) as printed: 2x1 columns of [h2; h3] components."""
+    """Eqs. (13a), (13b), (23a), (24b) as printed: 2x1 columns of [h2; h3] components.
+
+    (24b)'s [EI_i B_i + m_i Omega^2 (C_i - A_i)]^{-1} is sympy's adjugate inverse of a
+    generic n_modes x n_modes matrix with the blade's entries substituted (same value as
+    ``K.inv()``, kept compact).  The sum's reading is noted in ``printed_hub_force_notes``.
+    """
     blades = list(blades)
     Om, c_d = _G("Omega"), _G("c_d")
     s3 = _span(3)

@@ -85,6 +85,14 @@ class Instance:
         return self._rows(lambda p: alg.keep(p, lambda d: not rates & d.keys()))
 
     @cached_property
+    def residual_jacobian(self) -> tuple[tuple[tuple[sp.Expr, ...], ...], tuple[tuple[sp.Expr, ...], ...]]:
+        """(dE/dq, dE/dq_d): exact polynomial derivatives of the rows (q_dd kept symbolic)."""
+        alg, coords = self.template.algebra, self.template.coordinates
+        d = lambda attr: tuple(tuple(self._expr(e.map(lambda p, s=getattr(c, attr): alg.diff(p, s))) for c in coords)
+                               for e in self.template.rows)
+        return d("q"), d("qd")
+
+    @cached_property
     def kinetic(self) -> sp.Expr:
         return self._expr(self.template.kinetic)
 

@@ -1,10 +1,10 @@
 """Emission: a derived model -> CasADi Functions (one per registry entry) and C sources.
 
-Each component template (hub, blade, blade drag, ball) is translated from sympy to SX
-once, as a CasADi Function of its own coordinates and the parameters.  The system is
-composed by calling these Functions for every blade and ball on slices of the state;
-on SX arguments the calls inline, so the result is one flat SX graph per registry
-function, linear in the number of blades.
+Each component template (hub, blade with its drag, ball) is translated from sympy to
+SX once, as CasADi Functions of its own coordinates and the parameters.  The system is
+composed at the MX level by calling these Functions for every blade and ball on slices
+of the state.  The generated C therefore holds one copy of each component's code,
+whatever the number of blades: its size and compile time do not grow with N_b.
 
 The mass matrix is an arrowhead: every blade and ball couples to the hub (v_h, w_h,
 phi) and to nothing else.  ``rhs`` solves M q_dd = F by the Schur complement on the
@@ -12,8 +12,6 @@ hub block: O(N_b N_m^3) operations instead of O(N^3).
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass, field
 
 import casadi as ca
 import sympy as sp
@@ -33,59 +31,85 @@ def _hat(m, f, s, c) -> float:
     return modes.dimensionless(m, f, s, c)
 
 
-def component_function(template: components.Template) -> ca.Function:
-    """The template as a Function (q_c, qd_c, p_global, p_blade) -> (M_c, F_c, T, V, h).
+HUB = [0, 1, 2]
 
-    Named integrals become polynomials in R_h and the blade's L with the dimensionless
-    mode integrals as constants (``integrals.BladeIntegral.scaled``).
+
+class ComponentSX:
+    """A component kind translated to SX Functions of its own slice of the state.
+
+    Inputs (all kinds): q_hub (3), qd_hub (3), q_own (n), qd_own (n), qdd (3 + n),
+    p_global, p_blade.  Blocks are over [hub; own] coordinates.  Named integrals become
+    polynomials in R_h and the blade's L with the dimensionless mode integrals as
+    constants (``integrals.BladeIntegral.scaled``).  Derivatives are the exact polynomial
+    derivatives of the derivation, in Horner form, not AD of the emitted graph (which
+    is several times larger).
     """
-    inst = template.instance(template.label, nested=True)
-    n = len(template.coordinates)
-    qc, qdc = ca.SX.sym("q", n), ca.SX.sym("qd", n)
-    pg, pb = ca.SX.sym("p_global", N_GLOBAL), ca.SX.sym("p_blade", N_BLADE)
-    values = {c.q: qc[i] for i, c in enumerate(inst.coordinates)}
-    values.update({c.qd: qdc[i] for i, c in enumerate(inst.coordinates)})
-    values.update({global_symbol(name): pg[i] for i, (name, _, _) in enumerate(GLOBAL_PARAMETERS)})
-    blade = template.label if template.label == components.TEMPLATE_BLADE else None
-    if blade is not None:
-        bs = blade_symbols(blade)
-        values.update({bs[name]: pb[i] for i, (name, _, _) in enumerate(BLADE_PARAMETERS)})
-    exprs = list(inst.forcing) + [e for row in inst.mass for e in row] + [inst.kinetic, inst.potential, inst.jacobi]
-    for sym in set().union(*(sp.sympify(e).free_symbols for e in exprs)):
-        parsed = parse_integral_symbol(sym)
-        if parsed:
-            key = BladeIntegral.from_label(parsed[0])
-            values[sym] = key.scaled(values[global_symbol("R_h")], values[blade_symbols(blade)["L"]], _hat)
-    tr = Translator(values)
-    M = tr.matrix(inst.mass)
-    F = ca.vertcat(*[tr(e) for e in inst.forcing])
-    energies = [tr(inst.kinetic), tr(inst.potential), tr(inst.jacobi)]
-    return ca.Function(template.name, [qc, qdc, pg, pb], [M, F] + energies,
-                       ["q", "qd", "p_global", "p_blade"], ["M", "F", "T", "V", "h"])
+
+    INPUTS = ["q_hub", "qd_hub", "q_own", "qd_own", "qdd", "p_global", "p_blade"]
+
+    def __init__(self, kind: str, templates: list[components.Template]):
+        self.kind = kind
+        n = len(templates[0].coordinates) - 3
+        self.n_own = n
+        self.args = [ca.SX.sym("q_hub", 3), ca.SX.sym("qd_hub", 3), ca.SX.sym("q_own", n), ca.SX.sym("qd_own", n),
+                     ca.SX.sym("qdd", 3 + n), ca.SX.sym("p_global", N_GLOBAL), ca.SX.sym("p_blade", N_BLADE)]
+        qh, qdh, ql, qdl, qdd, pg, pb = self.args
+        q, qd = ca.vertcat(qh, ql), ca.vertcat(qdh, qdl)
+        zero = lambda: ca.SX.zeros(3 + n, 3 + n)
+        self.mass, self.force = zero(), ca.SX.zeros(3 + n)
+        self.dE_dq, self.dE_dqd = zero(), zero()
+        self.energies = [ca.SX(0), ca.SX(0), ca.SX(0)]
+        for t in templates:
+            inst = t.instance(t.label, nested=True)
+            tr = Translator(self._values(t, inst, q, qd, qdd, pg, pb))
+            self.mass += tr.matrix(inst.mass)
+            self.force += ca.vertcat(*[tr(e) for e in inst.forcing])
+            jq, jqd = inst.residual_jacobian
+            self.dE_dq += tr.matrix(jq)
+            self.dE_dqd += tr.matrix(jqd)
+            if not t.name.startswith("drag"):
+                self.energies = [a + tr(e) for a, e in zip(self.energies, (inst.kinetic, inst.potential, inst.jacobi))]
+
+    @staticmethod
+    def _values(template, inst, q, qd, qdd, pg, pb) -> dict:
+        values = {}
+        for i, c in enumerate(inst.coordinates):
+            values.update({c.q: q[i], c.qd: qd[i], c.qdd: qdd[i]})
+        values.update({global_symbol(name): pg[i] for i, (name, _, _) in enumerate(GLOBAL_PARAMETERS)})
+        if template.label == components.TEMPLATE_BLADE:
+            bs = blade_symbols(template.label)
+            values.update({bs[name]: pb[i] for i, (name, _, _) in enumerate(BLADE_PARAMETERS)})
+            R_h, L = values[global_symbol("R_h")], values[bs["L"]]
+            for key in template_integrals(template):
+                values[key.symbol(template.label)] = key.scaled(R_h, L, _hat)
+        return values
+
+    def functions(self) -> dict[str, ca.Function]:
+        """``<kind>_blocks``, ``<kind>_jacobian``, ``<kind>_energy`` and, for leaves, ``<kind>_schur``."""
+        kind, n, M, F = self.kind, self.n_own, self.mass, self.force
+        fn = lambda name, outs, names: ca.Function(f"{kind}_{name}", self.args, outs, self.INPUTS, names)
+        out = {
+            "blocks": fn("blocks", [M, F], ["M", "F"]),
+            "jacobian": fn("jacobian", [self.dE_dq, self.dE_dqd], ["dE_dq", "dE_dqd"]),
+            "energy": fn("energy", self.energies, ["T", "V", "h"]),
+        }
+        if n:
+            # Eliminate the own coordinates: X = M_ll^-1 [M_lh, F_l], S = M_hh - M_hl X.
+            own = list(range(3, 3 + n))
+            Minv = _solve(M[own, own], ca.SX.eye(n))
+            X = Minv @ ca.horzcat(M[own, HUB], F[own])
+            S = M[HUB, HUB] - M[HUB, own] @ X[:, :3]
+            g = F[HUB] - M[HUB, own] @ X[:, 3]
+            out["schur"] = fn("schur", [S, g, X, Minv, M[HUB, own]], ["S", "g", "X", "M_ll_inv", "M_hl"])
+        return out
 
 
-@dataclass
-class System:
-    """The composed system as SX expressions (state order of ``model.Model``)."""
-
-    x: ca.SX
-    qdd: ca.SX
-    p: ca.SX
-    n_dof: int
-    mass: ca.SX = None
-    forcing: ca.SX = None
-    static: ca.SX = None
-    accel: ca.SX = None
-    energies: list = field(default_factory=list)
-    tips: ca.SX = None
-
-    @property
-    def q(self):
-        return self.x[: self.n_dof]
-
-    @property
-    def qd(self):
-        return self.x[self.n_dof:]
+def template_integrals(template: components.Template):
+    """The named blade integrals a template uses (sorted)."""
+    keys = set()
+    for e in template.rows + (template.kinetic, template.potential, template.jacobi):
+        keys |= {k for k in e.terms if k is not None and not k.has_closed_form}
+    return sorted(keys)
 
 
 def _solve(A: ca.SX, B: ca.SX) -> ca.SX:
@@ -94,103 +118,152 @@ def _solve(A: ca.SX, B: ca.SX) -> ca.SX:
     return ca.solve(A, B)
 
 
-def compose_system(model: Model) -> System:
-    """Call every component Function on its slice of (x, p) and solve for q_dd."""
-    st = model.structure
-    N, P = model.n_dof, len(model.parameters)
-    sysm = System(ca.SX.sym("x", 2 * N), ca.SX.sym("qdd", N), ca.SX.sym("p", P), N)
-    q, qd, p = sysm.q, sysm.qd, sysm.p
-    pg = p[:N_GLOBAL]
-    index = {c.q: i for i, c in enumerate(model.coordinates)}
-    blade_slot = {b: N_GLOBAL + N_BLADE * k for k, b in enumerate(st.present)}
-    fns: dict[int, ca.Function] = {}
-    M = ca.SX.zeros(N, N)
-    F, F0 = ca.SX.zeros(N), ca.SX.zeros(N)
-    energies = [ca.SX(0), ca.SX(0), ca.SX(0)]
-    leaves: dict = {}  # label -> own indices (blades and balls)
-    for piece in model.pieces:
-        tmpl = piece.template
-        if id(tmpl) not in fns:
-            fns[id(tmpl)] = component_function(tmpl)
-        fn = fns[id(tmpl)]
-        idx = [index[c.q] for c in piece.instance.coordinates]
-        pb = p[blade_slot[piece.label]: blade_slot[piece.label] + N_BLADE] if piece.kind in ("blade", "drag") else ca.SX.zeros(N_BLADE)
-        Mc, Fc, T, V, h = fn(q[idx], qd[idx], pg, pb)
-        Fc0 = fn(q[idx], ca.SX.zeros(len(idx)), pg, pb)[1]
-        M[idx, idx] += Mc
-        F[idx] += Fc
-        F0[idx] += Fc0
-        if piece.kind != "drag":
-            energies = [a + b for a, b in zip(energies, (T, V, h))]
-        if piece.kind != "hub":
-            leaves[(piece.kind == "ball", piece.label)] = idx[3:]
-    sysm.mass, sysm.forcing, sysm.static, sysm.energies = M, F, -F0, energies
-    # Schur complement on the hub block (indices 0..2).
-    hub = [0, 1, 2]
-    S, g = M[hub, hub], F[hub]
-    solved = {}
-    for key, own in leaves.items():
-        X = _solve(M[own, own], ca.horzcat(M[own, hub], F[own]))
-        solved[key] = X
-        S = S - M[hub, own] @ X[:, :3]
-        g = g - M[hub, own] @ X[:, 3]
-    a_hub = ca.solve(S, g)
-    accel = ca.SX.zeros(N)
-    accel[hub] = a_hub
-    for key, own in leaves.items():
-        X = solved[key]
-        accel[own] = X[:, 3] - X[:, :3] @ a_hub
-    sysm.accel = accel
-    tip = modes.tip_values(st.n_modes)
-    sysm.tips = ca.vertcat(*[
-        sum(float(t) * q[index[c.q]] for t, c in zip(tip, model.coordinates[3 + k * st.n_modes: 3 + (k + 1) * st.n_modes]))
-        for k in range(len(st.present))
-    ]) if st.present else ca.SX.zeros(0)
-    return sysm
+def component_functions(structure) -> dict[str, dict[str, ca.Function]]:
+    """SX Functions of the hub, the generic blade (inertia + drag) and the generic ball."""
+    form, n = structure.form, structure.n_modes
+    groups = {"hub": [components.hub(form)]}
+    if structure.present:
+        groups["blade"] = [components.blade(n, form), components.blade_drag(n, form)]
+    if structure.n_balls:
+        groups["ball"] = [components.ball(form)]
+    return {kind: ComponentSX(kind, ts).functions() for kind, ts in groups.items()}
 
 
-def _outputs(sysm: System, model: Model) -> dict[str, ca.SX]:
-    """SX of every registry output name."""
-    k_s = sysm.p[[n for n, _, _ in GLOBAL_PARAMETERS].index("k_s")]
-    f = ca.vertcat(sysm.qd, sysm.accel)
-    r = sysm.static
-    return {
-        "M": sysm.mass,
-        "xdot": f,
-        "A": ca.jacobian(f, sysm.x),
-        "r": r,
-        "dr_dq": ca.jacobian(r, sysm.q),
-        "E": sysm.mass @ sysm.qdd - sysm.forcing,
-        "bearing_load": k_s * ca.sqrt(sysm.q[0] ** 2 + sysm.q[1] ** 2),
-        "blade_tips": sysm.tips,
-        "kinetic": sysm.energies[0],
-        "potential": sysm.energies[1],
-        "jacobi": sysm.energies[2],
-    }
+class Composition:
+    """The system as MX calls of the component Functions on slices of (x, p).
+
+    State order of ``model.Model``.  The mass matrix is an arrowhead (every blade and
+    ball couples to the hub only); M a = b is solved by the Schur complement on the hub
+    block, for a vector b (``rhs``) and for a matrix b (``rhs_jacobian``, from
+    df2/dx = -M^-1 dE/dx at q_dd = f2, E = M q_dd - F).
+    """
+
+    def __init__(self, model: Model):
+        st = model.structure
+        self.model, self.N, self.P = model, model.n_dof, len(model.parameters)
+        self.fns = component_functions(st)
+        N = self.N
+        self.x, self.qdd, self.p = ca.MX.sym("x", 2 * N), ca.MX.sym("qdd", N), ca.MX.sym("p", self.P)
+        self.pg = self.p[:N_GLOBAL]
+        self.leaves = []  # (kind, own indices, p_blade)
+        for k, b in enumerate(st.present):
+            own = list(range(3 + k * st.n_modes, 3 + (k + 1) * st.n_modes))
+            self.leaves.append(("blade", own, self.p[N_GLOBAL + N_BLADE * k: N_GLOBAL + N_BLADE * (k + 1)]))
+        first_ball = 3 + st.n_modes * len(st.present)
+        self.leaves += [("ball", [first_ball + k], ca.MX.zeros(N_BLADE)) for k in range(st.n_balls)]
+        S, G = ca.SX.sym("S", 3, 3), ca.SX.sym("G", 3, 1 + 2 * N)
+        self.hub_solve = ca.Function("hub_solve", [S, G], [_solve(S, G)], ["S", "G"], ["Y"])
+
+    def _call(self, kind, which, q, qd, own, pb, qdd=None):
+        idx = HUB + own
+        qdd = ca.MX.zeros(len(idx)) if qdd is None else qdd[idx]
+        args = [q[HUB], qd[HUB], q[own] if own else ca.MX(0, 1), qd[own] if own else ca.MX(0, 1), qdd, self.pg, pb]
+        return self.fns[kind][which](*args)
+
+    def _parts(self):
+        return [("hub", [], ca.MX.zeros(N_BLADE))] + self.leaves
+
+    def blocks(self, q, qd):
+        """(M, F) over all coordinates."""
+        N = self.N
+        M, F = ca.MX.zeros(N, N), ca.MX.zeros(N)
+        for kind, own, pb in self._parts():
+            Mc, Fc = self._call(kind, "blocks", q, qd, own, pb)
+            idx = HUB + own
+            M[idx, idx] += Mc
+            F[idx] += Fc
+        return M, F
+
+    def residual_jacobian(self, q, qd, qdd):
+        """(dE/dq, dE/dqd), N x N each, E = M(q) q_dd - F(q, q_d)."""
+        N = self.N
+        Jq, Jqd = ca.MX.zeros(N, N), ca.MX.zeros(N, N)
+        for kind, own, pb in self._parts():
+            jq, jqd = self._call(kind, "jacobian", q, qd, own, pb, qdd)
+            idx = HUB + own
+            Jq[idx, idx] += jq
+            Jqd[idx, idx] += jqd
+        return Jq, Jqd
+
+    def accelerations(self, q, qd, rhs_extra=None):
+        """q_dd = M^-1 F, and with ``rhs_extra`` (N x k) also M^-1 rhs_extra, by Schur."""
+        S, g = self._call("hub", "blocks", q, qd, [], ca.MX.zeros(N_BLADE))  # the hub's own M_hh, F_h
+        k = 0 if rhs_extra is None else rhs_extra.shape[1]
+        G = g if rhs_extra is None else ca.horzcat(g, rhs_extra[HUB, :])
+        elim = []
+        for kind, own, pb in self.leaves:
+            Sc, gc, X, Minv, Mhl = self._call(kind, "schur", q, qd, own, pb)
+            S = S + Sc  # each leaf's M_hh - M_hl X
+            if rhs_extra is None:
+                G = G + gc
+                elim.append((own, X, None))
+            else:
+                Y = Minv @ rhs_extra[own, :]
+                G = G + ca.horzcat(gc, -Mhl @ Y)
+                elim.append((own, X, Y))
+        A_hub = self.hub_solve(S, G) if k else self.hub_solve(S, ca.horzcat(G, ca.MX.zeros(3, 2 * self.N)))[:, 0]
+        rows = [A_hub]
+        for own, X, Y in elim:
+            sol = ca.horzcat(X[:, 3], Y) if Y is not None else X[:, 3]
+            rows.append(sol - X[:, :3] @ A_hub)
+        return ca.vertcat(*rows)
+
+    def energies(self, q, qd):
+        tot = [ca.MX(0), ca.MX(0), ca.MX(0)]
+        for kind, own, pb in self._parts():
+            tot = [a + b for a, b in zip(tot, self._call(kind, "energy", q, qd, own, pb))]
+        return tot
+
+    def tips(self, q):
+        tip = ca.DM(modes.tip_values(self.model.structure.n_modes)).T
+        rows = [tip @ q[own] for kind, own, _ in self.leaves if kind == "blade"]
+        return ca.vertcat(*rows) if rows else ca.MX(0, 1)
+
+    def outputs(self) -> tuple[dict, dict]:
+        """(arguments, outputs), each by its registry name."""
+        N, x, p, qdd = self.N, self.x, self.p, self.qdd
+        q, qd = x[:N], x[N:]
+        a = self.accelerations(q, qd)
+        Jq, Jqd = self.residual_jacobian(q, qd, a)
+        sol = self.accelerations(q, qd, -ca.horzcat(Jq, Jqd))  # [a, -M^-1 dE/dx]
+        A = ca.vertcat(ca.horzcat(ca.MX.zeros(N, N), ca.MX.eye(N)), sol[:, 1:])
+        qq, qqd = ca.MX.sym("q", N), ca.MX.sym("qd", N)
+        zero = ca.MX.zeros(N)
+        M_s, F_s = self.blocks(qq, zero)  # M does not depend on qd; F_s = F(q, 0)
+        M_d, F_d = self.blocks(qq, qqd)
+        T, V, h = self.energies(q, qd)
+        k_s = p[[n for n, _, _ in GLOBAL_PARAMETERS].index("k_s")]
+        outs = {
+            "M": M_s, "xdot": ca.vertcat(qd, a), "A": A, "r": -F_s,
+            "dr_dq": self.residual_jacobian(qq, zero, zero)[0],
+            "E": M_d @ qdd - F_d,
+            "bearing_load": k_s * ca.sqrt(q[0] ** 2 + q[1] ** 2), "blade_tips": self.tips(q),
+            "kinetic": T, "potential": V, "jacobi": h,
+        }
+        args = {"x": x, "p": p, "q": qq, "qd": qqd, "qdd": qdd}
+        return args, outs
 
 
 def functions(model: Model, bake: dict[str, float] | None = None) -> dict[str, ca.Function]:
-    """One CasADi SX Function per registry entry, named and ordered as the registry says.
+    """One CasADi Function per registry entry, named and ordered as the registry says.
 
-    With ``bake`` (parameter name -> value, all of them), the values are folded into
-    the expressions as constants; the functions keep their ``p`` input (ignored) so that
-    the calling convention does not change.
+    With ``bake`` (parameter name -> value, all of them), the values are folded into the
+    graph as constants; the functions keep their ``p`` input (ignored) so that the
+    calling convention does not change.
     """
-    sysm = compose_system(model)
-    args = {"q": sysm.q, "qd": sysm.qd, "qdd": sysm.qdd, "x": sysm.x, "p": sysm.p}
-    outs = _outputs(sysm, model)
+    comp = Composition(model)
+    args, outs = comp.outputs()
     if bake is not None:
         missing = [n for n in model.parameter_names if n not in bake]
         if missing:
             raise ValueError(f"bake needs every parameter; missing {missing}")
         values = ca.DM([bake[n] for n in model.parameter_names])
-        outs = {k: ca.substitute(v, sysm.p, values) for k, v in outs.items()}
-    result = {}
-    for spec in REGISTRY:
-        result[spec.name] = ca.Function(
-            spec.name, [args[a] for a in spec.inputs], [outs[o.name] for o in spec.outputs],
-            list(spec.inputs), [o.name for o in spec.outputs])
-    return result
+        outs = {k: ca.substitute(v, comp.p, values) for k, v in outs.items()}
+    return {
+        spec.name: ca.Function(spec.name, [args[a] for a in spec.inputs], [outs[o.name] for o in spec.outputs],
+                               list(spec.inputs), [o.name for o in spec.outputs])
+        for spec in REGISTRY
+    }
 
 
 def model_sizes(model: Model) -> dict[str, int]:

@@ -1,0 +1,148 @@
+"""The ``autobal`` command line: a thin layer over the library.
+
+Exit status: 0 success; 2 a user error (one line on stderr, nothing on stdout, no
+files); 3 a numerical failure (one line on stderr; with --json the object is still
+printed, with "converged": false on what failed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import warnings
+from pathlib import Path
+
+from . import config as config_mod
+
+EXIT_USER, EXIT_NUMERIC = 2, 3
+
+
+class UserError(Exception):
+    """A bad argument: reported in one line, exit status 2."""
+
+
+class NumericalFailure(Exception):
+    """A solve or integration that did not converge; carries the JSON to print."""
+
+    def __init__(self, message: str, payload: dict | None = None):
+        super().__init__(message)
+        self.payload = payload
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump on stdout
+        raise UserError(message)
+
+
+# -- helpers ---------------------------------------------------------------------------
+
+
+def _config(path):
+    return config_mod.load(path)
+
+
+def _finite(name: str, value: float, lo: float | None = None) -> float:
+    if not math.isfinite(value) or (lo is not None and value < lo):
+        raise UserError(f"{name} must be a finite number" + (f" >= {lo}" if lo is not None else "") + f", got {value}")
+    return value
+
+
+def _print_json(obj) -> None:
+    sys.stdout.write(json.dumps(obj, indent=1, allow_nan=False) + "\n")
+
+
+def _load_model(structure):
+    from .loader import load
+
+    return load(structure)
+
+
+# -- commands ----------------------------------------------------------------------------
+
+
+def cmd_generate(args) -> int:
+    from ..derive.structure import Structure
+    from .loader import LoadReport, ensure_binary, ensure_sources, generated_root
+
+    if args.committed:
+        from .committed import regenerate_committed
+
+        for path, changed in regenerate_committed():
+            print(f"{path}: {'regenerated' if changed else 'unchanged'}")
+        return 0
+    cfg = _config(args.config)
+    st: Structure = cfg.structure
+    report = LoadReport()
+    src = ensure_sources(st, None, report)
+    binary = ensure_binary(src, report.source_key, st.slug(), report)
+    print(f"model {st.slug()}  source key {report.source_key[:16]}")
+    print(f"sources:  {src}  ({'reused (cache hit)' if report.sources_reused else 'generated'})")
+    if binary is None:
+        print("library:  none (no compiler); the CasADi virtual machine runs the model")
+    else:
+        print(f"library:  {binary / 'libautobal_model.so'}  ({'reused (cache hit)' if report.binary_reused else 'compiled'})")
+    return 0
+
+
+def cmd_compare_paper(args) -> int:
+    from ..derive.compare import compare, write_report
+
+    out = Path(args.out)
+    comparison = compare()
+    path = write_report(out, comparison)
+    counts = {}
+    for d in comparison.disagreements:
+        counts[d.verdict] = counts.get(d.verdict, 0) + 1
+    agree = sum(comparison.agree.values())
+    by = ", ".join(f"{n} {v}" for v, n in sorted(counts.items())) or "none"
+    print(f"{agree} entries agree, {len(comparison.disagreements)} disagree ({by}); report: {path}")
+    return 0
+
+
+# -- entry point -------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="autobal", description="Bladed-disk / ball-autobalancer model (DeSmidt 2010): derive, generate, analyse.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    g = sub.add_parser("generate", help="derive, generate and compile a model, or report a cache hit")
+    g.add_argument("--config", help="TOML config (default: the paper's)")
+    g.add_argument("--committed", action="store_true", help="regenerate the committed sources under generated/")
+    g.set_defaults(func=cmd_generate)
+    c = sub.add_parser("compare-paper", help="compare the derived matrices with the appendix as printed")
+    c.add_argument("--out", default="out/paper", help="output directory (default out/paper)")
+    c.set_defaults(func=cmd_compare_paper)
+    from . import commands
+
+    commands.add_commands(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                return args.func(args)
+            finally:
+                for w in caught:
+                    print(f"autobal: warning: {w.message}", file=sys.stderr)
+    except (UserError, config_mod.ConfigError) as e:
+        print(f"autobal: error: {e}", file=sys.stderr)
+        return EXIT_USER
+    except NumericalFailure as e:
+        if e.payload is not None:
+            _print_json(e.payload)
+        print(f"autobal: numerical failure: {e}", file=sys.stderr)
+        return EXIT_NUMERIC
+    except KeyboardInterrupt:
+        print("autobal: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
