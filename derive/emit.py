@@ -34,6 +34,26 @@ def _hat(m, f, s, c) -> float:
 HUB = [0, 1, 2]
 
 
+class _PowerTable:
+    """base^k for SX bases, each power built once (SX does not merge repeated subtrees)."""
+
+    def __init__(self):
+        self._memo = {}
+
+    def __call__(self, base, k: int):
+        if k == 0:
+            return 1.0
+        key = (id(base), k)
+        if key not in self._memo:
+            if k == 1:
+                self._memo[key] = base
+            elif k < 0:
+                self._memo[key] = 1.0 / self(base, -k)
+            else:
+                self._memo[key] = self(base, k - 1) * base
+        return self._memo[key]
+
+
 class ComponentSX:
     """A component kind translated to SX Functions of its own slice of the state.
 
@@ -80,8 +100,9 @@ class ComponentSX:
             bs = blade_symbols(template.label)
             values.update({bs[name]: pb[i] for i, (name, _, _) in enumerate(BLADE_PARAMETERS)})
             R_h, L = values[global_symbol("R_h")], values[bs["L"]]
+            powers = _PowerTable()
             for key in template_integrals(template):
-                values[key.symbol(template.label)] = key.scaled(R_h, L, _hat)
+                values[key.symbol(template.label)] = key.scaled(R_h, L, _hat, powers)
         return values
 
     def functions(self) -> dict[str, ca.Function]:

@@ -109,20 +109,22 @@ class BladeIntegral:
             return ((R_h + L) ** (k + 1) - R_h ** (k + 1)) / (k + 1)
         return _integral_symbol(self.label(), str(blade))
 
-    def scaled(self, R_h, L, hat):
+    def scaled(self, R_h, L, hat, power=None):
         """Value in terms of R_h, L and the dimensionless table ``hat``.
 
         ``hat(m, modes, strains, curvature)`` returns the number I_hat.  Works with
-        sympy or CasADi operands.
+        sympy or CasADi operands; ``power(base, k)`` (default ``base ** k``) lets a caller
+        share the powers of R_h and L between integrals.
         """
+        power = power or (lambda base, k: base**k)
         if self.curvature:
-            return hat(0, self.modes, (), True) / L**3
+            return hat(0, self.modes, (), True) * power(L, -3)
         n_s = len(self.strains)
         total = 0
         for m in range(self.rpow + 1):
             c = comb(self.rpow, m) * hat(m, self.modes, self.strains, False)
             if c != 0:
-                total = total + c * R_h ** (self.rpow - m) * L ** (m + 1 - n_s)
+                total = total + c * power(R_h, self.rpow - m) * power(L, m + 1 - n_s)
         return total
 
 
