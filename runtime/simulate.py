@@ -1,0 +1,158 @@
+"""Time integration with blade-loss events (paper Sec. V).
+
+Each phase runs from one event to the next on the compiled model of the blades present
+then, with LSODA (``scipy.integrate.odeint``: the stepping loop is Fortran, the
+right-hand side and its Jacobian are the compiled functions; it switches between Adams
+and BDF as the problem turns stiff).  At an event t:n the lost blade's coordinates and
+rates are removed and every other coordinate and rate carries over unchanged (NOTES.md,
+"Blade loss in time").
+
+State order of each phase is that of its model (``RuntimeModel.coordinates``).  Output
+is on a uniform grid of at least ``points_per_rev`` points per revolution; ball angles
+are unwrapped in the series (radians) and reduced to [0, 360) degrees in the summaries.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import odeint
+
+
+class IntegrationError(RuntimeError):
+    """The integrator failed; ``t_reached`` says where."""
+
+    def __init__(self, message: str, t_reached: float):
+        super().__init__(message)
+        self.t_reached = t_reached
+
+
+@dataclass(frozen=True)
+class Event:
+    time: float
+    blade: int
+
+
+@dataclass
+class Phase:
+    t_start: float
+    t_end: float
+    blades_lost: list[int]
+    coordinates: list[str]
+    t: np.ndarray
+    x: np.ndarray  # (len(t), 2N) states of this phase's model
+    bearing_load: np.ndarray
+    tips: np.ndarray  # (len(t), present blades) tip deflections, m
+    blades: list[int]
+    n_rhs: int = 0
+    n_jac: int = 0
+
+    @property
+    def n_dof(self) -> int:
+        return len(self.coordinates)
+
+    def ball_angles(self) -> np.ndarray:
+        idx = [i for i, c in enumerate(self.coordinates) if c.startswith("phi_b")]
+        return self.x[:, idx]
+
+    def summary(self, window: float = 0.1) -> dict:
+        last = self.t >= self.t_end - window - 1e-12
+        balls = self.ball_angles()
+        return {
+            "t_start": self.t_start,
+            "t_end": self.t_end,
+            "blades_lost": list(self.blades_lost),
+            "peak_bearing_load_N": float(self.bearing_load.max()),
+            "final_bearing_load_N": float(self.bearing_load[last].mean()),
+            "final_ball_angles_deg": [float(v) for v in np.mod(np.degrees(balls[-1]), 360.0)] if balls.size else [],
+        }
+
+
+def remove_blade(coordinates: list[str], x: np.ndarray, blade: int) -> np.ndarray:
+    """The state without blade ``blade``'s modal coordinates and rates."""
+    n = len(coordinates)
+    keep = [i for i, c in enumerate(coordinates) if not c.startswith(f"eta_{blade}_")]
+    if len(keep) == n:
+        raise ValueError(f"blade {blade} is not in the state")
+    return np.concatenate([x[:n][keep], x[n:][keep]])
+
+
+#: Characteristic magnitudes of the coordinates (absolute tolerance = rtol x scale):
+#: hub and blade deflections ~1 mm, twist ~0.01 rad, ball angles ~1 rad; rates x 1000 1/s.
+SCALES = {"v_h": 1e-3, "w_h": 1e-3, "phi": 1e-2, "eta": 1e-3, "phi_b": 1.0}
+RATE_SCALE = 1e3
+
+
+def state_scale(coordinates: list[str]) -> np.ndarray:
+    q = np.array([SCALES[c] if c in SCALES else SCALES[c.split("_")[0] if c.startswith("eta") else "phi_b"]
+                  for c in coordinates])
+    return np.concatenate([q, RATE_SCALE * q])
+
+
+def grid_step(rpm: float, points_per_rev: int) -> float:
+    rev = abs(rpm) / 60.0
+    return 1.0 / (points_per_rev * rev) if rev > 0 else 1e-3
+
+
+def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, atol=None, progress=None) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Integrate one phase on the grid t0, t0 + dt, ..., t1 (t1 included)."""
+    n = max(2, int(math.ceil((t1 - t0) / dt - 1e-9)) + 1)
+    t = np.linspace(t0, t1, n)
+    if atol is None:
+        atol = rtol * state_scale(model.coordinates)
+    counts = [0, 0]
+    last = [t0]
+
+    def f(x, tt):
+        counts[0] += 1
+        if progress is not None and tt - last[0] > 0.002:
+            progress(tt - last[0])
+            last[0] = tt
+        return model.rhs(x, p)
+
+    def jac(x, tt):
+        counts[1] += 1
+        return model.rhs_jacobian(x, p)
+
+    x, info = odeint(f, x0, t, Dfun=jac, rtol=rtol, atol=atol, full_output=True, mxstep=5_000_000)
+    if info.get("message", "") != "Integration successful.":
+        reached = float(info["tcur"][-1]) if len(info.get("tcur", [])) else t0
+        raise IntegrationError(f"integration failed near t = {reached:.6g} s: {info.get('message')}", reached)
+    if progress is not None:
+        progress(t1 - last[0])
+    return t, x, counts[0], counts[1]
+
+
+def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event], rpm: float,
+             points_per_rev: int = 40, rtol: float = 1e-8, progress=None) -> list[Phase]:
+    """Run the phases.
+
+    ``load_model(structure)`` gives the runtime model of a structure; ``p_of(model)``
+    its parameter vector; ``x0`` the initial state of ``structure``'s model.
+    """
+    events = sorted(events, key=lambda e: e.time)
+    dt = grid_step(rpm, points_per_rev)
+    phases: list[Phase] = []
+    st, x, t0, lost = structure, np.asarray(x0, float), 0.0, []
+    bounds = [e.time for e in events] + [t_end]
+    for k, t1 in enumerate(bounds):
+        model = load_model(st)
+        p = p_of(model)
+        if t1 > t0:
+            t, xs, n_rhs, n_jac = integrate_phase(model, p, x, t0, t1, dt, rtol, progress=progress)
+        else:  # an event at the start time: an empty phase
+            t, xs, n_rhs, n_jac = np.array([t0]), x[None, :], 0, 0
+        out = np.array([model.outputs(xi, p) for xi in xs], dtype=object)
+        load = np.array([o[0] for o in out], dtype=float)
+        tips = np.array([np.atleast_1d(o[1]) for o in out], dtype=float)
+        phases.append(Phase(t0, t1, list(lost), list(model.coordinates), t, xs, load, tips,
+                            list(st.present), n_rhs, n_jac))
+        if k < len(events):
+            blade = events[k].blade
+            x = remove_blade(model.coordinates, xs[-1], blade)
+            lost.append(blade)
+            st = st.without(blade)
+            t0 = t1
+    return phases
