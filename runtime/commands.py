@@ -1,7 +1,252 @@
-"""Analysis commands of the command line (equilibrium, modes, simulate, sweep, min-damping, paper)."""
+"""Analysis commands of the command line: equilibrium, modes, simulate, sweep, min-damping.
+
+Each parses its arguments, calls the library (``analysis``, ``simulate``) and prints
+the interface's JSON (or a short table without --json).
+"""
 
 from __future__ import annotations
 
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import analysis
+from .cli import NumericalFailure, UserError, _config, _finite, _print_json
+
+BRANCHES = ("balanced", "merged", "opposed", "all", "none")
+
+
+def _rpm(value: str) -> float:
+    try:
+        v = float(value)
+    except ValueError:
+        raise UserError(f"--rpm must be a number, got {value!r}") from None
+    return _finite("--rpm", v, 0.0)
+
+
+def _emit(args, payload: dict, text: str) -> None:
+    if args.json:
+        _print_json(payload)
+    else:
+        print(text)
+
+
+def _check_converged(result_solutions, where: str, payload: dict):
+    bad = [s for s in result_solutions if not s["converged"]]
+    if bad:
+        s = bad[0]
+        raise NumericalFailure(f"{where}: Newton did not converge on branch {s['branch']} "
+                               f"({s.get('message', '')}; residual {s['residual']:.3g})", payload)
+
+
+# -- equilibrium -----------------------------------------------------------------------------
+
+
+def cmd_equilibrium(args) -> int:
+    cfg = _config(args.config)
+    rpm = _rpm(args.rpm)
+    try:
+        result = analysis.equilibrium_set(cfg, rpm, args.branch)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    _check_converged(result["solutions"], f"equilibrium at {rpm:g} rpm", result)
+    lines = [f"{rpm:g} rpm"]
+    for s in result["solutions"]:
+        lines.append(f"  {s['branch']:9s} F_b = {s['bearing_load_N']:10.4g} N  balls = "
+                     f"{', '.join(f'{a:7.2f}' for a in s['ball_angles_deg'])} deg  "
+                     f"{'stable' if s['stable'] else 'unstable'} (max Re = {s['max_real_eig']:.4g} 1/s)")
+    for a in result["absent"]:
+        lines.append(f"  {a['branch']:9s} absent: {a['reason']}")
+    _emit(args, result, "\n".join(lines))
+    return 0
+
+
+# -- modes ------------------------------------------------------------------------------------
+
+
+def cmd_modes(args) -> int:
+    cfg = _config(args.config)
+    rpm = _rpm(args.rpm)
+    try:
+        result = analysis.modes(cfg, rpm)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    except analysis.EquilibriumFailure as e:
+        raise NumericalFailure(str(e), {"rpm": rpm, "converged": False}) from None
+    text = f"{rpm:g} rpm, about the {result['equilibrium']} equilibrium: " + ", ".join(
+        f"{f:.2f}" for f in result["frequencies_hz"]) + " Hz"
+    _emit(args, result, text)
+    return 0
+
+
+# -- min-damping -----------------------------------------------------------------------------
+
+
+def cmd_min_damping(args) -> int:
+    cfg = _config(args.config)
+    rpm = _rpm(args.rpm)
+    c_max = _finite("--c-b-max", float(args.c_b_max), 0.0)
+    if c_max <= 0:
+        raise UserError("--c-b-max must be > 0")
+    try:
+        res = analysis.min_damping(cfg, rpm, c_max)
+    except analysis.EquilibriumFailure as e:
+        raise NumericalFailure(str(e), {"rpm": rpm, "c_b_min": None, "possible": False, "converged": False}) from None
+    d = res.as_dict()
+    text = (f"{rpm:g} rpm: c_b* = {d['c_b_min']:.4g} kg/s" if d["possible"] else f"{rpm:g} rpm: no c_b works ({d['reason']})")
+    _emit(args, d, text)
+    return 0
+
+
+# -- sweep ------------------------------------------------------------------------------------
+
+
+def cmd_sweep(args) -> int:
+    from .sweep import sweep
+
+    cfg = _config(args.config)
+    a, b = _rpm(args.rpm_from), _rpm(args.rpm_to)
+    if args.steps < 1:
+        raise UserError("--steps must be >= 1")
+    rpms = list(np.linspace(a, b, args.steps)) if args.steps > 1 else [a]
+    try:
+        points = sweep(cfg, rpms, args.branch, executor=args.executor, scheduler=args.scheduler, progress=True)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    payload = {"points": points}
+    bad = [(pt["rpm"], s) for pt in points for s in pt["solutions"] if not s["converged"]]
+    if bad:
+        rpm, s = bad[0]
+        raise NumericalFailure(f"sweep: Newton did not converge on branch {s['branch']} at {rpm:g} rpm "
+                               f"(residual {s['residual']:.3g})", payload)
+    lines = []
+    for pt in points:
+        lines.append(f"{pt['rpm']:9.1f} rpm  " + "  ".join(
+            f"{s['branch']}: {s['bearing_load_N']:.4g} N {'S' if s['stable'] else 'U'}" for s in pt["solutions"]))
+    _emit(args, payload, "\n".join(lines))
+    return 0
+
+
+# -- simulate -----------------------------------------------------------------------------------
+
+
+def parse_events(text: str | None, t_end: float, cfg) -> list:
+    from .simulate import Event
+
+    if not text:
+        return []
+    events, seen = [], set(cfg.structure.missing)
+    n_b = cfg.get("blades", "count")
+    for item in text.split(","):
+        item = item.strip()
+        try:
+            t_s, b_s = item.split(":")
+            t, b = float(t_s), int(b_s)
+        except ValueError:
+            raise UserError(f"--events: {item!r} is not TIME:BLADE (e.g. 0.5:3)") from None
+        if not (math.isfinite(t) and 0.0 <= t <= t_end):
+            raise UserError(f"--events: time {t:g} s outside [0, {t_end:g}]")
+        if not 1 <= b <= n_b:
+            raise UserError(f"--events: blade {b} outside 1..{n_b}")
+        if b in seen:
+            raise UserError(f"--events: blade {b} is lost twice (or already missing)")
+        seen.add(b)
+        events.append(Event(t, b))
+    if len(seen) == n_b:
+        raise UserError("--events: that would remove every blade")
+    return sorted(events, key=lambda e: e.time)
+
+
+def cmd_simulate(args) -> int:
+    from . import simulate as sim
+
+    cfg = _config(args.config)
+    rpm = _rpm(args.rpm)
+    t_end = _finite("--t-end", float(args.t_end), 0.0)
+    if t_end <= 0:
+        raise UserError("--t-end must be > 0")
+    events = parse_events(args.events, t_end, cfg)
+    balls = None
+    if args.ball_angles is not None:
+        try:
+            balls = [float(v) for v in args.ball_angles.split(",")]
+        except ValueError:
+            raise UserError(f"--ball-angles must be comma-separated degrees, got {args.ball_angles!r}") from None
+        if len(balls) != cfg.structure.n_balls or not all(math.isfinite(v) for v in balls):
+            raise UserError(f"--ball-angles needs {cfg.structure.n_balls} finite angles, got {args.ball_angles!r}")
+    out_dir = Path(args.out) if args.out else None
+    if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"--out {out_dir} exists and is not a directory")
+    if args.format not in ("npz", "csv"):
+        raise UserError("--format must be npz or csv")
+    try:
+        x0, start = sim.initial_state(cfg, rpm, balls)
+    except analysis.EquilibriumFailure as e:
+        raise NumericalFailure(str(e), {"phases": [], "converged": False}) from None
+    t0 = time.perf_counter()
+    try:
+        phases = sim.run(cfg, rpm, x0, t_end, events, progress=not args.json or sys.stderr.isatty(),
+                         rtol=args.rtol)
+    except sim.IntegrationError as e:
+        raise NumericalFailure(f"simulate: {e} (reached t = {e.t_reached:.6g} s)",
+                               {"phases": [], "converged": False, "t_reached": e.t_reached}) from None
+    wall = time.perf_counter() - t0
+    payload = {"rpm": rpm, "initial_state": start, "phases": [ph.summary() for ph in phases],
+               "wall_time_s": wall, "n_rhs": sum(ph.n_rhs for ph in phases), "n_jacobian": sum(ph.n_jac for ph in phases)}
+    if out_dir is not None:
+        payload["timeseries"] = str(sim.write_timeseries(phases, out_dir, args.format))
+    lines = [f"{ph['t_start']:.3f}-{ph['t_end']:.3f} s  lost {ph['blades_lost']}  peak {ph['peak_bearing_load_N']:.1f} N  "
+             f"final {ph['final_bearing_load_N']:.2f} N  balls {ph['final_ball_angles_deg']}" for ph in payload["phases"]]
+    _emit(args, payload, "\n".join(lines))
+    return 0
+
+
+# -- registration -----------------------------------------------------------------------------
+
 
 def add_commands(sub) -> None:
-    """Register the analysis sub-commands (filled in as the runtime grows)."""
+    e = sub.add_parser("equilibrium", help="fixed points at one speed, with stability")
+    e.add_argument("--config")
+    e.add_argument("--rpm", required=True)
+    e.add_argument("--branch", choices=BRANCHES, default="all")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=cmd_equilibrium)
+
+    m = sub.add_parser("modes", help="rotating-frame natural frequencies about the reference equilibrium")
+    m.add_argument("--config")
+    m.add_argument("--rpm", required=True)
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=cmd_modes)
+
+    s = sub.add_parser("simulate", help="time simulation with blade-loss events")
+    s.add_argument("--config")
+    s.add_argument("--rpm", required=True)
+    s.add_argument("--t-end", required=True, type=float)
+    s.add_argument("--events", help='e.g. "0.5:3,2.0:4" (time in s : blade number)')
+    s.add_argument("--ball-angles", help="initial ball angles in degrees, e.g. 90,270")
+    s.add_argument("--out", help="directory for the time series")
+    s.add_argument("--format", default="npz", help="npz (default) or csv")
+    s.add_argument("--rtol", type=float, default=1e-6, help="integrator relative tolerance (default 1e-6)")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_simulate)
+
+    w = sub.add_parser("sweep", help="equilibria and stability over a speed range")
+    w.add_argument("--config")
+    w.add_argument("--rpm-from", required=True)
+    w.add_argument("--rpm-to", required=True)
+    w.add_argument("--steps", required=True, type=int)
+    w.add_argument("--branch", choices=BRANCHES, default="all")
+    w.add_argument("--executor", choices=("serial", "process", "dask"), default="process")
+    w.add_argument("--scheduler", help="dask.distributed scheduler address (with --executor dask)")
+    w.add_argument("--json", action="store_true")
+    w.set_defaults(func=cmd_sweep)
+
+    d = sub.add_parser("min-damping", help="minimum ball damping c_b* for stable balancing (Eq. 40)")
+    d.add_argument("--config")
+    d.add_argument("--rpm", required=True)
+    d.add_argument("--c-b-max", default=1.0, type=float)
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_min_damping)

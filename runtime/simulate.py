@@ -15,7 +15,8 @@ are unwrapped in the series (radians) and reduced to [0, 360) degrees in the sum
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+import sys
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.integrate import odeint
@@ -156,3 +157,94 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
             st = st.without(blade)
             t0 = t1
     return phases
+
+
+# -- configuration-level entry points (used by the command line and the paper) -------------------
+
+
+def initial_state(cfg, rpm: float, ball_angles_deg=None):
+    """(x0, label): the equilibrium of the configured rotor at ``rpm``.
+
+    With balls: the balanced equilibrium where it exists, else the opposed one (zero net
+    ball force: the no-AB response with the balls' mass).  ``ball_angles_deg`` puts the
+    balls there instead, the rest of the state staying at that equilibrium.
+    """
+    from . import analysis
+    from . import equilibrium as eqm
+
+    model, p, e, label = analysis.reference_equilibrium(cfg, rpm)
+    if not e.converged:
+        raise analysis.eqm_failure(e, rpm)
+    q = e.q.copy()
+    if ball_angles_deg is not None:
+        q[eqm.Layout.of(model).balls] = np.radians(ball_angles_deg)
+        label += ", balls set to " + ", ".join(f"{a:g}" for a in ball_angles_deg) + " deg"
+    return np.concatenate([q, np.zeros_like(q)]), label
+
+
+def run(cfg, rpm: float, x0, t_end: float, events, progress: bool = False, rtol: float = 1e-6,
+        points_per_rev: int = 40) -> list[Phase]:
+    from .analysis import model_of
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=t_end, unit="s", desc=f"simulate {rpm:g} rpm", file=sys.stderr,
+                   bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s [{elapsed}<{remaining}]")
+    try:
+        return simulate(model_of, cfg.structure, lambda m: cfg.parameters(rpm, m.structure.present), x0, t_end,
+                        events, rpm, points_per_rev, rtol, bar.update if bar else None)
+    finally:
+        if bar:
+            bar.close()
+
+
+def write_timeseries(phases: list[Phase], out_dir, fmt: str = "npz"):
+    """Write the whole run on one time axis; returns the file written.
+
+    Columns: t (s), bearing_load (N), v_h, w_h (m), twist (rad), one tip deflection per
+    blade of the first phase (m; NaN once lost), ball angles (rad, unwrapped).
+    """
+    from pathlib import Path
+
+    from ..derive.keys import atomic_write
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    blades = phases[0].blades
+    cols = {"t": [], "bearing_load": [], "v_h": [], "w_h": [], "twist": []}
+    cols.update({f"tip_{b}": [] for b in blades})
+    n_balls = phases[0].ball_angles().shape[1]
+    cols.update({f"phi_b{k + 1}": [] for k in range(n_balls)})
+    for k, ph in enumerate(phases):
+        sl = slice(1 if k else 0, None)  # the event instant belongs to the phase before it
+        cols["t"].append(ph.t[sl])
+        cols["bearing_load"].append(ph.bearing_load[sl])
+        for i, name in enumerate(("v_h", "w_h", "twist")):
+            cols[name].append(ph.x[sl, i])
+        for b in blades:
+            cols[f"tip_{b}"].append(ph.tips[sl, ph.blades.index(b)] if b in ph.blades else np.full(len(ph.t[sl]), np.nan))
+        balls = ph.ball_angles()
+        for j in range(n_balls):
+            cols[f"phi_b{j + 1}"].append(balls[sl, j])
+    data = {k: np.concatenate(v) for k, v in cols.items()}
+    for j in range(n_balls):
+        data[f"phi_b{j + 1}"] = np.unwrap(data[f"phi_b{j + 1}"])
+    if fmt == "npz":
+        import io
+
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **data)
+        path = out_dir / "timeseries.npz"
+        atomic_write(path, buf.getvalue())
+    else:
+        import io
+
+        names = list(data)
+        buf = io.StringIO()
+        np.savetxt(buf, np.column_stack([data[n] for n in names]), delimiter=",", header=",".join(names),
+                   comments="", fmt="%.10g")
+        path = out_dir / "timeseries.csv"
+        atomic_write(path, buf.getvalue())
+    return path

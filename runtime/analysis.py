@@ -1,0 +1,182 @@
+"""Analyses on a configuration: the library layer under the command line and the paper.
+
+Every function takes a validated ``Config`` and plain numbers and returns plain data
+(dicts of the interface's JSON fields, or small dataclasses).  Models are loaded (and
+generated on a cache miss) through ``loader.load``, once per structure and process.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from . import equilibrium as eqm
+from .config import Config
+from .loader import load
+
+
+@lru_cache(maxsize=None)
+def model_of(structure):
+    return load(structure)
+
+
+def no_ab(cfg: Config) -> Config:
+    return cfg.replace(autobalancer__balls=0)
+
+
+def solution_dict(model, p, eq: eqm.Equilibrium) -> dict:
+    """An ``equilibrium`` solution in the interface's fields (SI; angles in degrees)."""
+    lay = eqm.Layout.of(model)
+    q = eq.q
+    tips = model.outputs(np.concatenate([q, np.zeros_like(q)]), p)[1]
+    k_s = float(p[model.parameter_names.index("k_s")])
+    st = eq.stability
+    out = {
+        "branch": eq.branch,
+        "bearing_load_N": k_s * math.hypot(q[0], q[1]),
+        "hub_v_m": float(q[0]),
+        "hub_w_m": float(q[1]),
+        "twist_rad": float(q[2]),
+        "ball_angles_deg": [float(v) for v in np.mod(np.degrees(q[lay.balls]), 360.0)],
+        "blade_tip_m": [float(v) for v in np.atleast_1d(tips)],
+        "blades": list(model.structure.present),
+        "stable": bool(st.stable) if st else False,
+        "max_real_eig": float(st.max_real) if st else None,
+        "stability_tolerance": float(st.tolerance) if st else None,
+        "residual": float(eq.newton.residual_raw),
+        "residual_scaled": float(eq.newton.residual),
+        "converged": bool(eq.converged),
+        "iterations": int(eq.newton.iterations),
+    }
+    if eq.gamma is not None:
+        out["gamma"] = float(eq.gamma)
+    if eq.note:
+        out["note"] = eq.note
+    if not eq.converged:
+        out["message"] = eq.newton.message
+    return out
+
+
+def equilibrium_set(cfg: Config, rpm: float, branch: str = "all") -> dict:
+    """{"rpm", "solutions": [...], "absent": [...]} for one speed (interface ``equilibrium``)."""
+    st = cfg.structure
+    model = model_of(st)
+    p = cfg.parameters(rpm, st.present)
+    if st.n_balls == 0:
+        if branch not in ("all", "none"):
+            raise ValueError(f"branch {branch!r} needs balls; this configuration has none")
+        branch = "none"
+    elif branch == "none":
+        raise ValueError("branch 'none' is for a rotor without balls ([autobalancer] balls = 0)")
+    eqs = eqm.equilibria(model, p, branch)
+    sols, absent = [], []
+    for e in eqs:
+        if not e.exists or e.q is None:
+            absent.append({"branch": e.branch, "gamma": e.gamma, "reason": e.note})
+        else:
+            sols.append(solution_dict(model, p, e))
+    return {"rpm": rpm, "solutions": sols, "absent": absent}
+
+
+def failed(result: dict) -> list[dict]:
+    return [s for s in result["solutions"] if not s["converged"]]
+
+
+# -- modes ----------------------------------------------------------------------------------
+
+
+def reference_equilibrium(cfg: Config, rpm: float):
+    """(model, p, equilibrium, label): no-AB without balls, else balanced (opposed if none)."""
+    st = cfg.structure
+    model = model_of(st)
+    p = cfg.parameters(rpm, st.present)
+    if st.n_balls == 0:
+        return model, p, eqm.equilibria(model, p, "none")[0], "none"
+    e = eqm.equilibria(model, p, "balanced")[0]
+    if e.q is not None:
+        return model, p, e, "balanced"
+    o = eqm.equilibria(model, p, "opposed")[0] if st.n_balls == 2 else None
+    if o is None or o.q is None:
+        raise ValueError(f"no balanced equilibrium at {rpm} rpm ({e.note})")
+    return model, p, o, f"opposed ({e.note})"
+
+
+def pair_frequencies(ev: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Damped frequencies |Im lambda| / 2 pi (Hz), one per complex-conjugate pair, ascending."""
+    scale = max(1.0, float(np.abs(ev).max()))
+    upper = ev[ev.imag > tol * scale]
+    return np.sort(upper.imag / (2 * np.pi))
+
+
+def modes(cfg: Config, rpm: float) -> dict:
+    model, p, e, label = reference_equilibrium(cfg, rpm)
+    if not e.converged:
+        raise eqm_failure(e, rpm)
+    ev = e.stability.eigenvalues
+    order = np.lexsort((ev.real, np.abs(ev.imag)))
+    return {"rpm": rpm, "equilibrium": label, "frequencies_hz": [float(f) for f in pair_frequencies(ev)],
+            "eigenvalues": [[float(z.real), float(z.imag)] for z in ev[order]],
+            "stable": bool(e.stability.stable), "max_real_eig": float(e.stability.max_real),
+            "stability_tolerance": float(e.stability.tolerance)}
+
+
+class EquilibriumFailure(RuntimeError):
+    pass
+
+
+def eqm_failure(e: eqm.Equilibrium, rpm: float) -> EquilibriumFailure:
+    return EquilibriumFailure(f"Newton did not converge on branch {e.branch} at {rpm:g} rpm "
+                              f"({e.newton.message}; residual {e.newton.residual_raw:.3g})")
+
+
+# -- minimum ball damping --------------------------------------------------------------------
+
+
+@dataclass
+class MinDamping:
+    rpm: float
+    c_b_min: float | None
+    possible: bool
+    reason: str | None
+    gamma: float | None
+
+    def as_dict(self) -> dict:
+        return {"rpm": self.rpm, "c_b_min": self.c_b_min, "possible": self.possible, "reason": self.reason,
+                "gamma": self.gamma}
+
+
+def min_damping(cfg: Config, rpm: float, c_b_max: float = 1.0, rel_tol: float = 1e-3, n_scan: int = 12) -> MinDamping:
+    """c_b* of Eq. (40): the least c_b in (0, c_b_max] for which the balanced equilibrium is stable.
+
+    The balanced equilibrium does not depend on c_b (it damps only relative ball motion),
+    so it is solved once; c_b enters the compiled Jacobian through p.  A log-spaced scan
+    brackets the stability boundary, then bisection (relative tolerance ``rel_tol``).
+    """
+    st = cfg.structure
+    model = model_of(st)
+    p = cfg.parameters(rpm, st.present)
+    e = eqm.equilibria(model, p, "balanced")[0]
+    if e.q is None:
+        return MinDamping(rpm, None, False, "no balanced equilibrium", e.gamma)
+    if not e.converged:
+        raise eqm_failure(e, rpm)
+    i_cb = model.parameter_names.index("c_b")
+
+    def stable(c_b):
+        pp = p.copy()
+        pp[i_cb] = c_b
+        return eqm.stability(model, pp, e.q).stable
+
+    grid = np.geomspace(c_b_max * 1e-4, c_b_max, n_scan)
+    flags = [stable(c) for c in grid]
+    if not any(flags):
+        return MinDamping(rpm, None, False, "unstable for every c_b", e.gamma)
+    k = flags.index(True)
+    lo, hi = (0.0, grid[0]) if k == 0 else (grid[k - 1], grid[k])
+    while hi - lo > rel_tol * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if stable(mid) else (mid, hi)
+    return MinDamping(rpm, float(hi), True, None, e.gamma)
