@@ -204,6 +204,22 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+# -- paper ----------------------------------------------------------------------------------------
+
+
+def cmd_paper(args) -> int:
+    from .paper import run_paper
+    from .report import headline_text
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} exists and is not a directory")
+    result = run_paper(out, fine=args.fine, executor=args.executor)
+    print(headline_text(result["rows"]))
+    print(f"\nreport: {result['report']['report.md']} (and report.html); figures in {out}/")
+    return 0
+
+
 # -- registration -----------------------------------------------------------------------------
 
 
@@ -243,6 +259,12 @@ def add_commands(sub) -> None:
     w.add_argument("--scheduler", help="dask.distributed scheduler address (with --executor dask)")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_sweep)
+
+    pp = sub.add_parser("paper", help="reproduce the paper: headline table, figures and report")
+    pp.add_argument("--out", default="out/paper")
+    pp.add_argument("--fine", action="store_true", help="publication grids (slower)")
+    pp.add_argument("--executor", choices=("serial", "process", "dask"), default="process")
+    pp.set_defaults(func=cmd_paper)
 
     d = sub.add_parser("min-damping", help="minimum ball damping c_b* for stable balancing (Eq. 40)")
     d.add_argument("--config")

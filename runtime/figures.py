@@ -1,0 +1,266 @@
+"""Figures of the reproduction, each the counterpart of one of the paper's (PNG, Agg).
+
+Each function takes the data of ``studies`` and a path, and writes one PNG atomically.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ..derive.keys import atomic_write  # noqa: E402
+
+UNSTABLE_COLOR = "#f4b6b6"
+plt.rcParams.update({"figure.dpi": 110, "font.size": 9, "axes.grid": True, "grid.alpha": 0.3,
+                     "legend.fontsize": 8, "legend.framealpha": 0.85})
+
+
+def _save(fig, path: Path) -> Path:
+    buf = io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    atomic_write(path, buf.getvalue())
+    return path
+
+
+def _shade(ax, ranges, label="unstable", color=UNSTABLE_COLOR):
+    for k, (a, b) in enumerate(ranges):
+        ax.axvspan(a, b, color=color, alpha=0.6, lw=0, label=label if k == 0 else None)
+
+
+def campbell(data_undamaged, data_lost, ranges_undamaged, ranges_lost, path, title_extra="") -> Path:
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
+    for ax, d, rng, name in ((axes[0], data_undamaged, ranges_undamaged, "a) undamaged"),
+                             (axes[1], data_lost, ranges_lost, "b) one blade missing")):
+        _shade(ax, rng, "unstable (no AB)")
+        ax.plot(d["rpm"], d["freq"], color="k", lw=0.9)
+        ax.plot(d["rpm"], d["rpm"] / 60.0, "--", color="tab:blue", lw=0.8, label="1x rotation")
+        ax.set_xlabel("rotation speed (rpm)")
+        ax.set_title(f"Fig. 6{name[0]}: {name[3:]}")
+        ax.set_ylim(0, 400)
+        ax.legend(loc="upper left")
+    axes[0].set_ylabel("rotating-frame frequency (Hz)")
+    fig.suptitle("Campbell diagram, no autobalancer" + title_extra, fontsize=10)
+    return _save(fig, path)
+
+
+def _branch_style(name):
+    return {"none": "k", "balanced": "tab:green", "merged": "tab:red", "opposed": "tab:purple",
+            "other": "tab:gray"}.get(name, "tab:gray")
+
+
+def _plot_branches(ax, table, key, ylog=False, transform=None):
+    for name, d in sorted(table.items()):
+        y = d[key] if transform is None else transform(d[key])
+        color = _branch_style(name)
+        st = d["stable"]
+        ax.plot(d["rpm"][st], y[st], "o", ms=3.2, color=color, label=f"{name} (stable)")
+        ax.plot(d["rpm"][~st], y[~st], "x", ms=3.2, color=color, alpha=0.55, label=f"{name} (unstable)")
+    if ylog:
+        ax.set_yscale("log")
+
+
+def response_no_ab(table, ranges, path) -> Path:
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    d = table["none"]
+    _shade(axes[0], ranges, "unstable (regions I)")
+    axes[0].semilogy(d["rpm"], d["load"], "k-", lw=1.2, label="no AB")
+    axes[0].set_xlabel("rotation speed (rpm)")
+    axes[0].set_ylabel("bearing load ||F_b|| (N)")
+    axes[0].set_title("Fig. 7a: bearing load, no AB")
+    axes[0].legend()
+    _shade(axes[1], ranges)
+    tips = d["tips"] * 1e3
+    for j in range(tips.shape[1]):
+        axes[1].plot(d["rpm"], tips[:, j], lw=1, label=f"blade {int(j)}")
+    axes[1].set_xlabel("rotation speed (rpm)")
+    axes[1].set_ylabel("blade tip deflection w_tip (mm)")
+    axes[1].set_title("Fig. 7b: blade-tip deflections, no AB")
+    return _save(fig, path)
+
+
+def response_with_ab(table, ranges_ii, path) -> Path:
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    _shade(axes[0], ranges_ii, "no stable fixed point (region II)", "#fde2a8")
+    _plot_branches(axes[0], table, "load", ylog=True, transform=lambda v: np.maximum(v, 1e-6))
+    axes[0].set_xlabel("rotation speed (rpm)")
+    axes[0].set_ylabel("bearing load ||F_b|| (N), floor 1e-6")
+    axes[0].set_title("Fig. 8a: bearing load with AB, all fixed points")
+    axes[0].legend(ncol=3, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), frameon=False)
+    _shade(axes[1], ranges_ii, None, "#fde2a8")
+    if "balanced" in table:
+        d = table["balanced"]
+        st = d["stable"]
+        tip = d["tips"].mean(axis=1) * 1e3  # every blade has the same deflection when balanced
+        axes[1].plot(d["rpm"][st], tip[st], "o", ms=3, color="tab:green", label="balanced, stable")
+        axes[1].plot(d["rpm"][~st], tip[~st], "x", ms=3, color="tab:green", alpha=0.55, label="balanced, unstable")
+    axes[1].set_xlabel("rotation speed (rpm)")
+    axes[1].set_ylabel("blade tip deflection (mm)")
+    axes[1].set_title("Fig. 8b: blade tips with AB (balanced: all blades equal)")
+    axes[1].legend()
+    return _save(fig, path)
+
+
+def ball_angles(table, ranges_ii, path) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    _shade(ax, ranges_ii, "region II", "#fde2a8")
+    for name, d in sorted(table.items()):
+        if name == "none":
+            continue
+        color = _branch_style(name)
+        st = d["stable"]
+        for j in range(d["balls"].shape[1]):
+            ax.plot(d["rpm"][st], d["balls"][st, j], "o", ms=3, color=color, label=f"{name} (stable)" if j == 0 else None)
+            ax.plot(d["rpm"][~st], d["balls"][~st, j], "x", ms=3, color=color, alpha=0.5,
+                    label=f"{name} (unstable)" if j == 0 else None)
+    ax.set_xlabel("rotation speed (rpm)")
+    ax.set_ylabel("ball angle from h2 (deg)")
+    ax.set_ylim(0, 360)
+    ax.set_yticks(range(0, 361, 45))
+    ax.set_title("Fig. 9: steady ball positions, one blade missing")
+    ax.legend(ncol=4, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), frameon=False)
+    return _save(fig, path)
+
+
+def comparison(no_ab, best_ab, path) -> Path:
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    axes[0].semilogy(no_ab["rpm"], no_ab["load"], "k-", label="no AB")
+    axes[0].semilogy(best_ab["rpm"], np.maximum(best_ab["load"], 1e-6), "g.-", label="with AB (stable fixed point; 1e-6 floor)")
+    axes[0].set_xlabel("rotation speed (rpm)")
+    axes[0].set_ylabel("bearing load (N)")
+    axes[0].set_title("Fig. 10a: bearing load")
+    axes[0].legend()
+    axes[1].plot(no_ab["rpm"], no_ab["tipmax"] * 1e3, "k-", label="no AB")
+    axes[1].plot(best_ab["rpm"], best_ab["tipmax"] * 1e3, "g.-", label="with AB")
+    axes[1].set_xlabel("rotation speed (rpm)")
+    axes[1].set_ylabel("max |w_tip| (mm)")
+    axes[1].set_title("Fig. 10b: maximum blade deflection")
+    axes[1].legend()
+    return _save(fig, path)
+
+
+def angles_vs_drag(data, path) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red"]
+    for k, rpm in enumerate(data["rpm"]):
+        a = data["angles"][rpm]
+        for j in range(a.shape[1]):
+            ax.plot(data["c_d"], a[:, j], "-o", ms=3, color=colors[k % 4], label=f"{rpm:g} rpm" if j == 0 else None)
+    ax.set_xlabel("blade drag coefficient c_d (kg/m^2)")
+    ax.set_ylabel("balanced ball angles (deg)")
+    ax.set_title("Fig. 11: balanced ball angles vs drag, one blade missing")
+    ax.legend()
+    return _save(fig, path)
+
+
+def tipmax_vs_drag(curves, path) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
+    for k, (cd, (no_ab, ab)) in enumerate(curves.items()):
+        ax.plot(no_ab["rpm"], no_ab["tipmax"] * 1e3, "--", color=colors[k % 5], label=f"c_d = {cd:g}, no AB")
+        ax.plot(ab["rpm"], ab["tipmax"] * 1e3, "-", color=colors[k % 5], label=f"c_d = {cd:g}, with AB")
+    ax.set_xlabel("rotation speed (rpm)")
+    ax.set_ylabel("max |w_tip| (mm)")
+    ax.set_title("Fig. 12: maximum blade deflection vs speed and drag")
+    ax.legend(ncol=2, fontsize=7)
+    return _save(fig, path)
+
+
+def _edges(centres):
+    c = np.asarray(centres, float)
+    if c.size == 1:
+        return np.array([c[0] - 0.5, c[0] + 0.5])
+    mid = 0.5 * (c[1:] + c[:-1])
+    return np.concatenate([[c[0] - (mid[0] - c[0])], mid, [c[-1] + (c[-1] - mid[-1])]])
+
+
+def cb_map(data, values, ylabel, title, path, extra_line=None, log_y=False) -> Path:
+    """c_b* per (speed, value) cell; hatched cells where no c_b works, by reason."""
+    from matplotlib.colors import LogNorm
+    from matplotlib.patches import Patch, Rectangle
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    xe, ye = _edges(data["rpm"]), _edges(values)
+    c = np.ma.masked_invalid(data["c_b"])
+    if c.count():
+        lo, hi = float(c.min()), float(c.max())
+        mesh = ax.pcolormesh(xe, ye, c, cmap="viridis", norm=LogNorm(vmin=lo, vmax=max(hi, lo * 1.01)), shading="flat")
+        fig.colorbar(mesh, ax=ax, label="c_b* (kg/s)", format="%.3g")
+    hatch = {1: "xx", 2: "///"}
+    for i in range(len(values)):
+        for j in range(len(data["rpm"])):
+            code = int(data["reason"][i, j])
+            if code in hatch:
+                ax.add_patch(Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i], facecolor="white",
+                                       edgecolor="0.35", hatch=hatch[code], lw=0))
+    if extra_line is not None:
+        ax.axhline(extra_line[0], color="tab:red", ls="--", lw=1.2)
+        ax.annotate(extra_line[1], (xe[-1], extra_line[0]), xytext=(-4, 3), textcoords="offset points",
+                    ha="right", va="bottom", color="tab:red", fontsize=8)
+    handles = [Patch(facecolor="white", edgecolor="0.35", hatch="///", label="unstable for every c_b <= 1 kg/s"),
+               Patch(facecolor="white", edgecolor="0.35", hatch="xx", label="no balanced equilibrium (gamma > 1)")]
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize=7, frameon=False)
+    ax.set_xlim(xe[0], xe[-1])
+    ax.set_ylim(ye[0], ye[-1])
+    if log_y:
+        ax.set_yscale("log")
+    ax.set_xlabel("rotation speed (rpm)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(False)
+    return _save(fig, path)
+
+
+def transient(run_no_ab, run_ab, events, path_load, path_tips, path_balls, label) -> list[Path]:
+    out = []
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for ax, r, name in ((axes[0], run_no_ab, "a) without AB"), (axes[1], run_ab, "b) with AB")):
+        ax.plot(r["t"], r["load"], lw=0.6, color="k")
+        for t, b in events:
+            ax.axvline(t, color="tab:red", ls=":", lw=1)
+        ax.set_ylabel("bearing load (N)")
+        ax.set_title(f"{label[0]}{name}")
+    axes[1].set_xlabel("time (s)")
+    out.append(_save(fig, path_load))
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for ax, r, name in ((axes[0], run_no_ab, "a) without AB"), (axes[1], run_ab, "b) with AB")):
+        for j, b in enumerate(r["blades"]):
+            ax.plot(r["t"], r["tips"][:, j] * 1e3, lw=0.6, label=f"blade {b}")
+        ax.set_ylabel("tip deflection (mm)")
+        ax.set_title(f"{label[1]}{name}")
+    axes[0].legend(ncol=4, fontsize=7)
+    axes[1].set_xlabel("time (s)")
+    out.append(_save(fig, path_tips))
+    if path_balls is not None and run_ab["balls"].shape[1]:
+        fig, ax = plt.subplots(figsize=(8, 3.6))
+        for j in range(run_ab["balls"].shape[1]):
+            ax.plot(run_ab["t"], np.mod(run_ab["balls"][:, j], 360.0), ".", ms=0.8, label=f"ball {j + 1}")
+        for t, b in events:
+            ax.axvline(t, color="tab:red", ls=":", lw=1)
+        ax.set_ylim(0, 360)
+        ax.set_yticks(range(0, 361, 90))
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("ball angle (deg, mod 360)")
+        ax.set_title(label[2])
+        ax.legend(markerscale=8)
+        out.append(_save(fig, path_balls))
+    return out
+
+
+def growth_study(rpm, curves: dict, path) -> Path:
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for name, g in curves.items():
+        ax.plot(rpm, g, lw=1.2, label=name)
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_xlabel("rotation speed (rpm)")
+    ax.set_ylabel("largest real part of the eigenvalues (1/s)")
+    ax.set_title("Regions I: stability without AB, one blade missing")
+    ax.legend(fontsize=7)
+    return _save(fig, path)
