@@ -218,7 +218,7 @@ def cb_map(data, values, ylabel, title, path, extra_line=None, log_y=False) -> P
     return _save(fig, path)
 
 
-def transient(run_no_ab, run_ab, events, path_load, path_tips, path_balls, label) -> list[Path]:
+def transient(run_no_ab, run_ab, events, path_load, path_tips, path_balls, label, unwrap=False) -> list[Path]:
     out = []
     fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     for ax, r, name in ((axes[0], run_no_ab, "a) without AB"), (axes[1], run_ab, "b) with AB")):
@@ -241,13 +241,15 @@ def transient(run_no_ab, run_ab, events, path_load, path_tips, path_balls, label
     if path_balls is not None and run_ab["balls"].shape[1]:
         fig, ax = plt.subplots(figsize=(8, 3.6))
         for j in range(run_ab["balls"].shape[1]):
-            ax.plot(run_ab["t"], np.mod(run_ab["balls"][:, j], 360.0), ".", ms=0.8, label=f"ball {j + 1}")
+            y = run_ab["balls"][:, j] / 360.0 if unwrap else np.mod(run_ab["balls"][:, j], 360.0)
+            ax.plot(run_ab["t"], y, "-" if unwrap else ".", lw=0.8, ms=0.8, label=f"ball {j + 1}")
         for t, b in events:
             ax.axvline(t, color="tab:red", ls=":", lw=1)
-        ax.set_ylim(0, 360)
-        ax.set_yticks(range(0, 361, 90))
+        if not unwrap:
+            ax.set_ylim(0, 360)
+            ax.set_yticks(range(0, 361, 90))
         ax.set_xlabel("time (s)")
-        ax.set_ylabel("ball angle (deg, mod 360)")
+        ax.set_ylabel("ball angle, unwrapped (revolutions)" if unwrap else "ball angle (deg, mod 360)")
         ax.set_title(label[2])
         ax.legend(markerscale=8)
         out.append(_save(fig, path_balls))

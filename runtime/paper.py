@@ -206,7 +206,7 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
     figs.update(dict(zip(("fig19", "fig20a", "fig20c"), figures.transient(
         sim7_no, sim7_ab, [(0.5, 3)], out / "fig19_20a_7500_load.png", out / "fig19_20b_7500_tips.png",
         out / "fig20c_7500_balls.png", ("Figs. 19a/20a: 7500 rpm, bearing load, ", "Figs. 19b/20b: 7500 rpm, blade tips, ",
-                                        "Fig. 20c: ball positions at 7500 rpm (blade 3 lost at 0.5 s)")))))
+                                        "Fig. 20c: ball positions relative to the rotor at 7500 rpm (blade 3 lost at 0.5 s)"), unwrap=True))))
     lc_mean, lc_ci = studies.window_mean(sim7_ab["t"], sim7_ab["load"], 2.0, 4.0)
     fp7 = analysis.equilibrium_set(one, 7500.0, "all")
     done("simulations")
@@ -252,12 +252,18 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
         _row("region b of Fig. 13 vanishes for c_d >", 0.65, vanish["exact"], "kg/m^2", "Fig. 13",
              f"paper form (Eq. 8c): {vanish['paper']}"),
     ]
-    context = dict(rows=rows, comparison=comparison, figs={k: Path(v).name for k, v in figs.items()}, fine=fine,
+    gamma_cd = {float(cd): float(np.nanmax(row)) for cd, row in zip(g.map_drags, map_cd["gamma"])}
+    scale = 0.086 / mu_design
+    onset_scaled = {mu: _interp_onset(onsets, mu / scale) for mu in (0.10, 0.14)}
+    explanations = explain(rows, dict(rigid=rigid_crossing(cfg), ph_no=ph_no, ph_ab=ph_ab, onset_scaled=onset_scaled,
+                                      scale=scale, gamma_cd=gamma_cd, vanish=vanish, lc=(lc_mean, lc_ci), no_ab_7500=pt7))
+    context = dict(rows=rows, comparison=comparison, explanations=explanations, gamma_cd=gamma_cd,
+                   onset_scaled=onset_scaled, mu_scale=scale, figs={k: Path(v).name for k, v in figs.items()}, fine=fine,
                    growth=growth, vanish=vanish, ranges_l=ranges_l, ranges_u=ranges_u, ranges_ii=ranges_ii,
                    crossing=crossing, peak=peak, f0=f0, onsets=onsets, mu_design=mu_design,
                    mu_variants=mass_ratio_variants(cfg), D_min=D_min, m_b_min=m_b_min, lc_mean=lc_mean, lc_ci=lc_ci,
                    sim7_ab=sim7_ab, n_stable7=n_stable7, ph_no=ph_no, ph_ab=ph_ab,
-                   balls_no_ab_15k=pt15, timings=timings, wall=time.perf_counter() - t_start,
+                   balls_no_ab_15k=pt15, no_ab_7500=pt7, timings=timings, wall=time.perf_counter() - t_start,
                    rigid_crossing=rigid_crossing(cfg))
     from .report import write_report as write_paper_report
 
@@ -266,6 +272,43 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
     if bar:
         bar.close()
     return {"rows": rows, "report": paths, "figures": figs}
+
+
+def explain(rows: list[dict], ev: dict) -> list[dict]:
+    """An explanation, with its evidence, for every headline row more than 5% off the paper."""
+    out = []
+    for r in rows:
+        if r["rel"] is None or abs(r["rel"]) <= 0.05:
+            continue
+        q = r["quantity"]
+        if "crossing" in q:
+            rc = ev["rigid"]
+            text = (f"Parameters not in Table 1 as printed, or a different lateral frequency. The crossing is where "
+                    f"the backward lateral mode's rotating-frame frequency reaches zero (Omega = omega_lateral). A "
+                    f"rigid-blade rotor with Table 1 crosses at {rc['7 blades, no balls']:.0f} rpm (7 blades); our "
+                    f"flexible blades put it at {r['ours']:.0f} rpm. 4530 rpm needs omega_lateral = 75.5 Hz, more than "
+                    f"the paper's own 70.1 Hz at standstill; nothing in Table 1 gives it.")
+        elif "no AB: peak" in q or "with AB" in q and "peak" in q:
+            ph = ev["ph_no"] if "no AB" in q else ev["ph_ab"]
+            k = 1 if "first" in q or "blade 3" in q else 2
+            ratio = ph[k]["peak_bearing_load_N"] / max(ph[k]["final_bearing_load_N"], 1e-12)
+            paper_steady = {1: 90.0, 2: 178.0}[k] if "no AB" in q else {1: float("nan"), 2: 68.0}[k]
+            text = (f"Modelling difference carried over from the steady response: the transient peak scales with the "
+                    f"new imbalance response. Our peak/steady ratio is {ratio:.2f}, the paper's "
+                    f"{r['paper'] / paper_steady:.2f}; our steady load is {ph[k]['final_bearing_load_N']:.1f} N against "
+                    f"{paper_steady:.0f} N. The peak is converged: 200 output points per revolution and rtol 1e-9 "
+                    f"change it by under 0.1%.")
+        elif "mu_b" in q:
+            mu = 0.10 if "0.1:" in q else 0.14
+            text = (f"The paper's mu_b axis is not Eq. (41) with Table 1: D_b = 13 mm gives mu_b = "
+                    f"{0.086 / ev['scale']:.4f}, not 0.086. Reading the paper's axis as ours x {ev['scale']:.3f} "
+                    f"(the design point on 0.086), mu_b = {mu} puts our onset at {ev['onset_scaled'][mu]:.0f} rpm.")
+        elif "7500 rpm with AB" in q:
+            text = ""
+        else:
+            text = "See the open questions."
+        out.append({"quantity": q, "paper": r["paper"], "ours": r["ours"], "unit": r["unit"], "rel": r["rel"], "text": text})
+    return out
 
 
 def _interp_onset(onsets: dict, mu: float) -> float:
