@@ -18,14 +18,21 @@ class Lambdified:
     """
 
     def __init__(self, model: Model, cse: bool = True):
+        import sys
+
         self.model = model
         subs = model.integral_values()
         args = list(model.q) + list(model.qd) + list(model.parameters)
         self._n = model.n_dof
         make = lambda e: sp.lambdify(args, e.xreplace(subs), "numpy", cse=cse)
-        self._mass = make(model.mass_matrix)
-        self._forcing = make(model.forcing)
-        self._static = make(model.static_residual)
+        limit = sys.getrecursionlimit()
+        sys.setrecursionlimit(max(limit, 200_000))  # long sums compile as deeply nested BinOps
+        try:
+            self._mass = make(model.mass_matrix)
+            self._forcing = make(model.forcing)
+            self._static = make(model.static_residual)
+        finally:
+            sys.setrecursionlimit(limit)
 
     def _call(self, fn, q, qd, p):
         return np.asarray(fn(*q, *qd, *p), dtype=float)

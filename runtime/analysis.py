@@ -40,7 +40,7 @@ def solution_dict(model, p, eq: eqm.Equilibrium) -> dict:
         "hub_v_m": float(q[0]),
         "hub_w_m": float(q[1]),
         "twist_rad": float(q[2]),
-        "ball_angles_deg": [float(v) for v in np.mod(np.degrees(q[lay.balls]), 360.0)],
+        "ball_angles_deg": [float(v) for v in eqm.wrap_degrees(np.degrees(q[lay.balls]))],
         "blade_tip_m": [float(v) for v in np.atleast_1d(tips)],
         "blades": list(model.structure.present),
         "stable": bool(st.stable) if st else False,

@@ -190,7 +190,15 @@ def _linear_response(model, p, q0, lay: Layout, clamp_hub: bool):
 
 
 def _wrap(a):
-    return np.mod(a, 2 * np.pi)
+    """Angles reduced to [0, 2 pi) (np.mod can return 2 pi itself for tiny negatives)."""
+    w = np.mod(a, 2 * np.pi)
+    return np.where(w >= 2 * np.pi, 0.0, w)
+
+
+def wrap_degrees(a):
+    """Angles in degrees reduced to [0, 360)."""
+    w = np.mod(a, 360.0)
+    return np.where(w >= 360.0, 0.0, w)
 
 
 def sync_force(model, p, lay: Layout):
@@ -386,9 +394,12 @@ def _dedupe(eqs: list[Equilibrium], lay: Layout) -> list[Equilibrium]:
 
 def all_equilibria(model, p, lay: Layout, grid: int = 8) -> list[Equilibrium]:
     seeds = []
+    found: list[Equilibrium] = []
     b, gamma = balanced_seed(model, p, lay)
     if b is not None and gamma >= CONTINUUM_GAMMA:
         seeds.append(b)
+    elif b is not None and lay.n_balls == 2:  # the degenerate continuum: reported once, as balanced() does
+        found.append(balanced(model, p, lay))
     seeds += merged_seeds(model, p, lay)
     o = opposed_seed(model, p, lay)
     if o is not None:
@@ -404,7 +415,6 @@ def all_equilibria(model, p, lay: Layout, grid: int = 8) -> list[Equilibrium]:
                 q[lay.hub] = 0.0
                 q[lay.balls] = [a, c]
                 seeds.append(q)
-    found: list[Equilibrium] = []
     for s in seeds:
         e = _finish(model, p, "?", s, lay, gamma)
         if not e.converged or any(_same(e.q, f.q, lay) for f in found):

@@ -69,6 +69,14 @@ class CFunction:
             self._outs.append((nrow, ncol, idx, buf))
         self._keep = []
 
+    def bind(self, *inputs):
+        """A zero-argument callable that runs only the C function on ``inputs`` (for timing)."""
+        keep = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in inputs]
+        for i, arr in enumerate(keep):
+            self._args[i] = arr.ctypes.data
+        fn, args, res, iw, w = self._fn, self._args, self._res, self._iw, self._w
+        return lambda: (keep, fn(args, res, iw, w, 0))[1]
+
     def __call__(self, *inputs):
         keep = []
         for i, (a, n) in enumerate(zip(inputs, self._in_sizes)):

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import odeint
 
+from .equilibrium import wrap_degrees
+
 
 class IntegrationError(RuntimeError):
     """The integrator failed; ``t_reached`` says where."""
@@ -67,7 +69,7 @@ class Phase:
             "blades_lost": list(self.blades_lost),
             "peak_bearing_load_N": float(self.bearing_load.max()),
             "final_bearing_load_N": float(self.bearing_load[last].mean()),
-            "final_ball_angles_deg": [float(v) for v in np.mod(np.degrees(balls[-1]), 360.0)] if balls.size else [],
+            "final_ball_angles_deg": [float(v) for v in wrap_degrees(np.degrees(balls[-1]))] if balls.size else [],
         }
 
 
@@ -165,9 +167,10 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
 def initial_state(cfg, rpm: float, ball_angles_deg=None):
     """(x0, label): the equilibrium of the configured rotor at ``rpm``.
 
-    With balls: the balanced equilibrium where it exists, else the opposed one (zero net
-    ball force: the no-AB response with the balls' mass).  ``ball_angles_deg`` puts the
-    balls there instead, the rest of the state staying at that equilibrium.
+    With balls: the balanced equilibrium where it exists, else the no-AB equilibrium (the
+    rotor without balls) with the balls diametrically opposite along its hub deflection,
+    so that their net force is zero.  ``ball_angles_deg`` puts the balls there instead,
+    the rest of the state staying at that equilibrium.
     """
     from . import analysis
     from . import equilibrium as eqm
@@ -176,6 +179,16 @@ def initial_state(cfg, rpm: float, ball_angles_deg=None):
     if not e.converged:
         raise analysis.eqm_failure(e, rpm)
     q = e.q.copy()
+    if cfg.structure.n_balls and label != "balanced":
+        lay = eqm.Layout.of(model)
+        m0, p0, e0, _ = analysis.reference_equilibrium(analysis.no_ab(cfg), rpm)
+        if not e0.converged:
+            raise analysis.eqm_failure(e0, rpm)
+        q = np.zeros(model.n_dof)
+        q[lay.non_ball] = e0.q
+        phi0 = math.atan2(e0.q[1], e0.q[0])
+        q[lay.balls] = eqm._wrap(phi0 + np.arange(lay.n_balls) * 2 * np.pi / lay.n_balls)
+        label = "no-AB equilibrium with the balls opposed (no balanced equilibrium)"
     if ball_angles_deg is not None:
         q[eqm.Layout.of(model).balls] = np.radians(ball_angles_deg)
         label += ", balls set to " + ", ".join(f"{a:g}" for a in ball_angles_deg) + " deg"

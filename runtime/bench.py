@@ -1,0 +1,408 @@
+"""``make bench``: the benchmarks of the project, written to BENCHMARKS.md.
+
+Every comparison is a ratio of medians measured side by side in the same run (A and B
+alternated, several repeats; min/median/max reported).  Cold timings run in fresh
+subprocesses with a fresh artifact cache, so nothing is reused by accident.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+
+def machine() -> dict:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    from .executor import cores
+
+    versions = {d: metadata.version(d) for d in ("casadi", "sympy", "numpy", "scipy")}
+    from ..derive.keys import compiler_identity
+
+    return {"cpu": cpu, "cores": cores(), "python": platform.python_version(), "platform": platform.platform(),
+            "compiler": compiler_identity("gcc"), **versions}
+
+
+def stats(samples) -> dict:
+    s = sorted(samples)
+    return {"min": s[0], "median": statistics.median(s), "max": s[-1], "n": len(s)}
+
+
+def alternate(fns: dict, repeats: int = 7, inner: int = 1) -> dict:
+    """Time each callable ``inner`` times per sample, alternating A, B, ... for ``repeats`` rounds."""
+    out = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, f in fns.items():
+            t = time.perf_counter()
+            for _ in range(inner):
+                f()
+            out[k].append((time.perf_counter() - t) / inner)
+    return {k: stats(v) for k, v in out.items()}
+
+
+def _subprocess(code: str, env=None, timeout=3600) -> dict:
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
+                         env=env, timeout=timeout)
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-3000:])
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+# -- derivation ----------------------------------------------------------------------------------
+
+
+def derivation_times(blades=(8, 16, 32, 64), modes=(3, 5), forms=("exact", "paper"), repeats=3) -> list[dict]:
+    """Derivation from nothing (fresh process): component templates, then the composed
+    sympy residual of the whole system (every instance's expressions)."""
+    rows = []
+    for m in modes:
+        for n in blades:
+            for form in forms:
+                code = f"""
+                    import json, time
+                    t = time.perf_counter()
+                    from autobal.derive.model import derive
+                    from autobal.derive.structure import Structure
+                    st = Structure(n_blades={n}, n_modes={m}, missing=(), n_balls=2, form="{form}")
+                    model = derive(st)
+                    for piece in model.pieces:
+                        piece.template
+                    t_templates = time.perf_counter() - t
+                    model.residual
+                    print(json.dumps({{"templates": t_templates, "total": time.perf_counter() - t}}))
+                """
+                samples = [_subprocess(code) for _ in range(repeats)]
+                rows.append({"blades": n, "modes": m, "form": form,
+                             "templates": stats([s["templates"] for s in samples]),
+                             "total": stats([s["total"] for s in samples])})
+                print(f"  derive {n} blades x {m} modes {form}: {rows[-1]['total']['median']:.1f} s", file=sys.stderr)
+    return rows
+
+
+# -- generation ------------------------------------------------------------------------------------
+
+
+GEN_CODE = """
+    import json, time, os
+    t = time.perf_counter()
+    from autobal.derive.structure import Structure
+    from autobal.runtime.loader import load
+    m = load(Structure(n_blades={n}, n_modes={m}, missing={missing}, n_balls=2, form="{form}"))
+    print(json.dumps({{"seconds": time.perf_counter() - t, "reused": [m.report.sources_reused, m.report.binary_reused],
+                      "backend": m.backend}}))
+"""
+
+
+def generation_times(repeats: int = 3) -> dict:
+    """Cold derive + generate + compile, cache hit, and a new blade set after the first."""
+    cold, hit, new = [], [], []
+    for k in range(repeats):
+        with tempfile.TemporaryDirectory() as cache:
+            env = dict(os.environ, AUTOBAL_CACHE_DIR=cache)
+            # a structure that is not committed, so the cold run really generates
+            cold.append(_subprocess(GEN_CODE.format(n=8, m=3, missing=(5,), form="exact"), env))
+            hit.append(_subprocess(GEN_CODE.format(n=8, m=3, missing=(5,), form="exact"), env))
+            new.append(_subprocess(GEN_CODE.format(n=8, m=3, missing=(5, 6), form="exact"), env))
+    assert all(not c["reused"][0] for c in cold) and all(h["reused"] == [True, True] for h in hit)
+    return {"cold": stats([c["seconds"] for c in cold]), "hit": stats([h["seconds"] for h in hit]),
+            "new_blade_set": stats([n["seconds"] for n in new])}
+
+
+# -- evaluation cost ----------------------------------------------------------------------------------
+
+
+def eval_costs(blades=(8, 32, 64), repeats=7, lambdify_max_blades: int = 32) -> list[dict]:
+    """One evaluation of f and of df/dx: compiled C (ctypes), CasADi VM, sympy lambdify + numpy.
+
+    Lambdifying the composed exact model takes minutes beyond 32 blades; above
+    ``lambdify_max_blades`` that column is left out (and says so)."""
+    from ..derive.model import derive
+    from ..derive.numeric import Lambdified
+    from ..derive.structure import Structure
+    from .config import defaults
+    from .loader import load
+    from .model import RuntimeModel
+
+    rows = []
+    for n in blades:
+        st = Structure(n_blades=n, n_modes=3, missing=(1,), n_balls=2, form="exact")
+        cfg = defaults().replace(blades__count=n, blades__missing=[1])
+        compiled = load(st)
+        vm = RuntimeModel.open(st, compiled.source_dir, None, None)
+        p = cfg.parameters(15000.0, st.present)
+        rng = np.random.default_rng(1)
+        x = rng.normal(size=compiled.n_state) * 1e-4
+        fns = {"compiled": lambda: compiled.rhs(x, p), "vm": lambda: vm.rhs(x, p)}
+        t_lambdify = None
+        if n <= lambdify_max_blades:
+            t = time.perf_counter()
+            lam = Lambdified(derive(st))
+            t_lambdify = time.perf_counter() - t
+            fns["lambdify"] = lambda: lam.rhs(x, p)
+        f = alternate(fns, repeats, inner=20)
+        j = alternate({"compiled": lambda: compiled.rhs_jacobian(x, p), "vm": lambda: vm.rhs_jacobian(x, p)}, repeats, inner=5)
+        rows.append({"blades": n, "dof": compiled.n_dof, "f": f, "jac": j, "lambdify_build_s": t_lambdify})
+        print(f"  eval {n} blades: C {f['compiled']['median'] * 1e6:.1f} us, VM {f['vm']['median'] * 1e6:.1f} us", file=sys.stderr)
+    return rows
+
+
+# -- Table 3 scenario --------------------------------------------------------------------------------
+
+
+def table3(repeats: int = 3, rtol: float = 1e-6) -> dict:
+    """3.5 s at 15000 rpm with AB: compiled (LSODA + compiled f and Jacobian) against
+    lambdified numpy f with the same integrator and tolerances (its Jacobian by finite
+    differences inside LSODA, as a user without a symbolic Jacobian would run it)."""
+    from scipy.integrate import odeint
+
+    from ..derive.model import derive
+    from ..derive.numeric import Lambdified
+    from . import simulate as sim
+    from .analysis import model_of
+    from .config import defaults
+
+    cfg = defaults()
+    x0, _ = sim.initial_state(cfg, 15000.0)
+    events = [sim.Event(0.5, 3), sim.Event(2.0, 4)]
+    for st in (cfg.structure, cfg.structure.without(3), cfg.structure.without(3, 4)):
+        model_of(st)
+    lams = {}
+
+    def compiled_run():
+        t = time.perf_counter()
+        phases = sim.run(cfg, 15000.0, x0, 3.5, events, rtol=rtol)
+        return time.perf_counter() - t, phases
+
+    def inside_compiled(phases) -> float:
+        """Seconds spent in compiled code: call counts x the median cost of one bare C call."""
+        from ..derive.structure import Structure
+
+        total = 0.0
+        for ph in phases:
+            m = model_of(Structure(missing=tuple(ph.blades_lost)))
+            p = cfg.parameters(15000.0, m.structure.present)
+            x = ph.x[len(ph.x) // 2]
+            c_f = alternate({"f": m.functions["rhs"].bind(x, p)}, 5, 200)["f"]["median"]
+            c_j = alternate({"j": m.functions["rhs_jacobian"].bind(x, p)}, 5, 20)["j"]["median"]
+            c_o = alternate({"o": m.functions["outputs"].bind(x, p)}, 5, 200)["o"]["median"]
+            total += ph.n_rhs * c_f + ph.n_jac * c_j + len(ph.t) * c_o
+        return total
+
+    def lambdify_run():
+        t = time.perf_counter()
+        st, x, t0 = cfg.structure, x0.copy(), 0.0
+        n_rhs = 0
+        for t1, ev in zip([0.5, 2.0, 3.5], events + [None]):
+            if st not in lams:
+                lams[st] = Lambdified(derive(st))
+            lam = lams[st]
+            p = cfg.parameters(15000.0, st.present)
+            grid = np.linspace(t0, t1, int(round((t1 - t0) / sim.grid_step(15000.0, 40))) + 1)
+            counter = [0]
+
+            def f(xx, tt):
+                counter[0] += 1
+                return lam.rhs(xx, p)
+
+            xs = odeint(f, x, grid, rtol=rtol, atol=rtol * sim.state_scale(model_of(st).coordinates), mxstep=5_000_000)
+            n_rhs += counter[0]
+            if ev is not None:
+                x = sim.remove_blade(model_of(st).coordinates, xs[-1], ev.blade)
+                st = st.without(ev.blade)
+                t0 = t1
+        return time.perf_counter() - t, n_rhs
+
+    # build the lambdified models once, outside the timing (their cost is reported apart)
+    t = time.perf_counter()
+    for st in (cfg.structure, cfg.structure.without(3), cfg.structure.without(3, 4)):
+        lams[st] = Lambdified(derive(st))
+    build = time.perf_counter() - t
+    comp, lam_t, lam_counts, phases_last = [], [], [], None
+    for _ in range(repeats):
+        s, phases_last = compiled_run()
+        comp.append(s)
+        s2, n2 = lambdify_run()
+        lam_t.append(s2)
+        lam_counts.append(n2)
+    inside = inside_compiled(phases_last)
+    return {"compiled": stats(comp), "lambdify": stats(lam_t), "lambdify_build_s": build,
+            "n_rhs": sum(p.n_rhs for p in phases_last), "n_jac": sum(p.n_jac for p in phases_last),
+            "lambdify_n_rhs": lam_counts[-1], "share_compiled": inside / statistics.median(comp),
+            "phases": [p.summary() for p in phases_last]}
+
+
+# -- sweeps -------------------------------------------------------------------------------------------
+
+
+def sweep_throughput(n_points: int = 200, repeats: int = 3) -> dict:
+    from .config import defaults
+    from .sweep import sweep
+
+    cfg = defaults().replace(blades__missing=[3])
+    rpms = np.linspace(5000, 20000, n_points)
+    sweep(cfg, rpms[:2], "balanced", executor="serial")
+    res = alternate({"serial": lambda: sweep(cfg, rpms, "balanced", executor="serial"),
+                     "process": lambda: sweep(cfg, rpms, "balanced", executor="process")}, repeats)
+    return {"points": n_points, "serial": res["serial"], "process": res["process"],
+            "per_second_serial": n_points / res["serial"]["median"], "per_second_process": n_points / res["process"]["median"]}
+
+
+# -- scale ---------------------------------------------------------------------------------------------
+
+
+def scale_64x5() -> dict:
+    """64 blades x 5 modes (325 DOF): derive + generate + compile from nothing, f cost, 0.1 s simulated."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, AUTOBAL_CACHE_DIR=cache)
+        code = """
+            import json, time
+            import numpy as np
+            t = time.perf_counter()
+            from autobal.derive.structure import Structure
+            from autobal.runtime.loader import load
+            from autobal.runtime.config import defaults
+            st = Structure(n_blades=64, n_modes=5, missing=(1,), n_balls=2, form="exact")
+            m = load(st)
+            t_build = time.perf_counter() - t
+            cfg = defaults().replace(blades__count=64, blades__modes=5, blades__missing=[1])
+            p = cfg.parameters(15000.0, st.present)
+            x = np.zeros(m.n_state); x[m.n_dof - 2:m.n_dof] = [1.0, 2.5]
+            import timeit
+            f = min(timeit.repeat(lambda: m.rhs(x, p), number=50, repeat=5)) / 50
+            jac = min(timeit.repeat(lambda: m.rhs_jacobian(x, p), number=3, repeat=3)) / 3
+            from autobal.runtime.simulate import integrate_phase, grid_step
+            t = time.perf_counter()
+            _, xs, n_rhs, n_jac = integrate_phase(m, p, x, 0.0, 0.1, grid_step(15000.0, 40), rtol=1e-6)
+            t_sim = time.perf_counter() - t
+            print(json.dumps({"dof": m.n_dof, "build_s": t_build, "f_s": f, "jac_s": jac, "sim_s": t_sim,
+                              "n_rhs": n_rhs, "n_jac": n_jac, "source_mb": sum(p.stat().st_size for p in m.source_dir.iterdir()) / 1e6}))
+        """
+        return _subprocess(code, env)
+
+
+# -- report --------------------------------------------------------------------------------------------
+
+
+def _ms(s):
+    return f"{s['min'] * 1e3:.2f} / {s['median'] * 1e3:.2f} / {s['max'] * 1e3:.2f}"
+
+
+def _us(s):
+    return f"{s['min'] * 1e6:.1f} / {s['median'] * 1e6:.1f} / {s['max'] * 1e6:.1f}"
+
+
+def _s(s):
+    return f"{s['min']:.2f} / {s['median']:.2f} / {s['max']:.2f}"
+
+
+def render(r: dict) -> str:
+    m = r["machine"]
+    out = ["# Benchmarks", "",
+           f"Written by `make bench` on {time.strftime('%Y-%m-%d')}. Machine: {m['cpu']}, {m['cores']} cores; "
+           f"Python {m['python']}, casadi {m['casadi']}, sympy {m['sympy']}, numpy {m['numpy']}, scipy {m['scipy']}; "
+           f"{m['compiler']}. Timings are min / median / max of repeats; every ratio is of medians measured "
+           "side by side in this run (A and B alternated).", ""]
+    if "derive" in r:
+        out += ["## Derivation from nothing (fresh process), 2 balls", "",
+                "| blades | modes | form | component templates (s) | + whole composed residual (s) |", "|---|---|---|---|---|"]
+        out += [f"| {d['blades']} | {d['modes']} | {d['form']} | {_s(d['templates'])} | {_s(d['total'])} |" for d in r["derive"]]
+        out += [""]
+    if "generate" in r:
+        g = r["generate"]
+        out += ["## Generation (8 blades x 3 modes, exact, one blade lost; fresh cache)", "",
+                "| step | seconds |", "|---|---|",
+                f"| cold derive + generate + compile | {_s(g['cold'])} |",
+                f"| cache hit (load) | {_s(g['hit'])} |",
+                f"| a new blade set after the first | {_s(g['new_blade_set'])} |", ""]
+    if "eval" in r:
+        out += ["## One evaluation of f and df/dx (exact form, 3 modes, one blade lost; microseconds)", "",
+                "| blades | DOF | f: compiled C | f: CasADi VM | f: lambdify + numpy | VM / C | lambdify / C | df/dx: C | df/dx: VM | VM / C |",
+                "|---|---|---|---|---|---|---|---|---|---|"]
+        for e in r["eval"]:
+            f, j = e["f"], e["jac"]
+            lam = f.get("lambdify")
+            out.append(f"| {e['blades']} | {e['dof']} | {_us(f['compiled'])} | {_us(f['vm'])} | {_us(lam) if lam else 'not built'} | "
+                       f"{f['vm']['median'] / f['compiled']['median']:.1f} | {lam['median'] / f['compiled']['median'] if lam else float('nan'):.0f} | "
+                       f"{_us(j['compiled'])} | {_us(j['vm'])} | {j['vm']['median'] / j['compiled']['median']:.1f} |")
+        out += ["", "The lambdify baseline solves M qdd = F with numpy's dense solver (what a user would write); "
+                "building the lambdified functions costs " + ", ".join(f"{e['lambdify_build_s']:.0f} s ({e['blades']} blades)" for e in r["eval"] if e["lambdify_build_s"]) + "; beyond 32 blades it is not built.", ""]
+    if "table3" in r:
+        t = r["table3"]
+        out += ["## Table 3 scenario with AB (3.5 s at 15000 rpm; 29, 26, 23 DOF)", "",
+                "| run | wall (s) | rhs evaluations | Jacobian evaluations |", "|---|---|---|---|",
+                f"| compiled (LSODA, compiled f and Jacobian) | {_s(t['compiled'])} | {t['n_rhs']} | {t['n_jac']} |",
+                f"| lambdify + numpy (LSODA, FD Jacobian) | {_s(t['lambdify'])} | {t['lambdify_n_rhs']} | (inside LSODA) |", "",
+                f"Ratio lambdify / compiled: **{t['lambdify']['median'] / t['compiled']['median']:.0f}x**. "
+                f"Share of the compiled run's wall time inside compiled model code: **{100 * t['share_compiled']:.0f}%** "
+                f"(counts x the median cost of one call). Building the lambdified models (not timed above): {t['lambdify_build_s']:.0f} s.", ""]
+    if "sweep" in r:
+        s = r["sweep"]
+        out += [f"## Sweep throughput ({s['points']} speeds, balanced branch: Newton + eigenvalues)", "",
+                "| executor | wall (s) | points per second |", "|---|---|---|",
+                f"| serial | {_s(s['serial'])} | {s['per_second_serial']:.0f} |",
+                f"| process pool ({m['cores']} workers) | {_s(s['process'])} | {s['per_second_process']:.0f} |", "",
+                f"Parallel / serial speed-up: **{s['serial']['median'] / s['process']['median']:.2f}x**.", ""]
+    if "scale" in r:
+        s = r["scale"]
+        out += ["## Scale: 64 blades x 5 modes, exact form (one lost, 2 balls)", "",
+                f"- degrees of freedom: {s['dof']}",
+                f"- derive + generate + compile from nothing: **{s['build_s']:.1f} s** (generated sources {s['source_mb']:.1f} MB)",
+                f"- one evaluation of f: **{s['f_s'] * 1e3:.3f} ms**; of df/dx: {s['jac_s'] * 1e3:.1f} ms",
+                f"- 0.1 s simulated at 15000 rpm: {s['sim_s']:.1f} s wall ({s['n_rhs']} f, {s['n_jac']} df/dx)", "",
+                "The generated C holds one copy of each component function (hub, blade, ball) whatever the blade "
+                "count; the system is composed of calls at the CasADi MX level, so compile time does not grow with "
+                "the number of blades.", ""]
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="autobal-bench")
+    ap.add_argument("--out", default="BENCHMARKS.md")
+    ap.add_argument("--quick", action="store_true", help="fewer repeats and sizes")
+    ap.add_argument("--only", nargs="*", help="sections: derive generate eval table3 sweep scale")
+    args = ap.parse_args(argv)
+    sections = args.only or ["derive", "generate", "eval", "table3", "sweep", "scale"]
+    rep = 2 if args.quick else 3
+    r = {"machine": machine()}
+    steps = {
+        "derive": lambda: derivation_times(blades=(8, 16) if args.quick else (8, 16, 32, 64), repeats=1 if args.quick else 2),
+        "generate": lambda: generation_times(rep),
+        "eval": lambda: eval_costs(blades=(8,) if args.quick else (8, 32, 64)),
+        "table3": lambda: table3(repeats=1 if args.quick else 2),
+        "sweep": lambda: sweep_throughput(),
+        "scale": scale_64x5,
+    }
+    for name in sections:
+        print(f"bench: {name} ...", file=sys.stderr)
+        t = time.perf_counter()
+        r[name] = steps[name]()
+        print(f"bench: {name} done in {time.perf_counter() - t:.0f} s", file=sys.stderr)
+    text = render(r)
+    from ..derive.keys import atomic_write
+
+    atomic_write(Path(args.out), text + "\n")
+    atomic_write(Path(args.out).with_suffix(".json"), json.dumps(r, indent=1, default=float) + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
