@@ -18,6 +18,10 @@ from .config import Config
 from .loader import load
 
 
+class BadRequest(ValueError):
+    """A request that makes no sense for this configuration (a user error)."""
+
+
 @lru_cache(maxsize=None)
 def model_of(structure):
     return load(structure)
@@ -67,10 +71,13 @@ def equilibrium_set(cfg: Config, rpm: float, branch: str = "all") -> dict:
     p = cfg.parameters(rpm, st.present)
     if st.n_balls == 0:
         if branch not in ("all", "none"):
-            raise ValueError(f"branch {branch!r} needs balls; this configuration has none")
+            raise BadRequest(f"branch {branch!r} needs balls; this configuration has none")
         branch = "none"
     elif branch == "none":
-        raise ValueError("branch 'none' is for a rotor without balls ([autobalancer] balls = 0)")
+        raise BadRequest("branch 'none' is for a rotor without balls ([autobalancer] balls = 0)")
+    elif rpm == 0:
+        raise BadRequest("at 0 rpm the balls have no centrifugal force, so every ball angle is an equilibrium; "
+                         "use a speed > 0 or [autobalancer] balls = 0")
     eqs = eqm.equilibria(model, p, branch)
     sols, absent = [], []
     for e in eqs:
@@ -95,12 +102,14 @@ def reference_equilibrium(cfg: Config, rpm: float):
     p = cfg.parameters(rpm, st.present)
     if st.n_balls == 0:
         return model, p, eqm.equilibria(model, p, "none")[0], "none"
+    if rpm == 0:
+        raise BadRequest("at 0 rpm the balls have no equilibrium position; use a speed > 0 or [autobalancer] balls = 0")
     e = eqm.equilibria(model, p, "balanced")[0]
     if e.q is not None:
         return model, p, e, "balanced"
     o = eqm.equilibria(model, p, "opposed")[0] if st.n_balls == 2 else None
     if o is None or o.q is None:
-        raise ValueError(f"no balanced equilibrium at {rpm} rpm ({e.note})")
+        raise BadRequest(f"no balanced equilibrium at {rpm} rpm ({e.note})")
     return model, p, o, f"opposed ({e.note})"
 
 
@@ -158,6 +167,8 @@ def min_damping(cfg: Config, rpm: float, c_b_max: float = 1.0, rel_tol: float = 
     st = cfg.structure
     model = model_of(st)
     p = cfg.parameters(rpm, st.present)
+    if st.n_balls != 2 or rpm == 0:
+        raise BadRequest("min-damping needs two balls and a speed > 0")
     e = eqm.equilibria(model, p, "balanced")[0]
     if e.q is None:
         return MinDamping(rpm, None, False, "no balanced equilibrium", e.gamma)

@@ -151,6 +151,9 @@ def eval_costs(blades=(8, 32, 64), repeats=7, lambdify_max_blades: int = 32) -> 
         rng = np.random.default_rng(1)
         x = rng.normal(size=compiled.n_state) * 1e-4
         fns = {"compiled": lambda: compiled.rhs(x, p), "vm": lambda: vm.rhs(x, p)}
+        if n == blades[0]:  # the bake mode: numeric values folded into the code as constants
+            baked = load(st, bake=dict(zip(compiled.parameter_names, map(float, p))))
+            fns["baked"] = lambda: baked.rhs(x, p)
         t_lambdify = None
         if n <= lambdify_max_blades:
             t = time.perf_counter()
@@ -167,7 +170,7 @@ def eval_costs(blades=(8, 32, 64), repeats=7, lambdify_max_blades: int = 32) -> 
 # -- Table 3 scenario --------------------------------------------------------------------------------
 
 
-def table3(repeats: int = 3, rtol: float = 1e-6) -> dict:
+def table3(repeats: int = 3, rtol: float = 1e-6, lambdify_repeats: int = 1) -> dict:
     """3.5 s at 15000 rpm with AB: compiled (LSODA + compiled f and Jacobian) against
     lambdified numpy f with the same integrator and tolerances (its Jacobian by finite
     differences inside LSODA, as a user without a symbolic Jacobian would run it)."""
@@ -235,13 +238,16 @@ def table3(repeats: int = 3, rtol: float = 1e-6) -> dict:
     for st in (cfg.structure, cfg.structure.without(3), cfg.structure.without(3, 4)):
         lams[st] = Lambdified(derive(st))
     build = time.perf_counter() - t
+    # The baseline takes about half an hour, so it runs once, between compiled runs
+    # (compiled, baseline, compiled, ...): the ratio is of medians taken side by side.
     comp, lam_t, lam_counts, phases_last = [], [], [], None
-    for _ in range(repeats):
+    for k in range(repeats):
         s, phases_last = compiled_run()
         comp.append(s)
-        s2, n2 = lambdify_run()
-        lam_t.append(s2)
-        lam_counts.append(n2)
+        if k < lambdify_repeats:
+            s2, n2 = lambdify_run()
+            lam_t.append(s2)
+            lam_counts.append(n2)
     inside = inside_compiled(phases_last)
     return {"compiled": stats(comp), "lambdify": stats(lam_t), "lambdify_build_s": build,
             "n_rhs": sum(p.n_rhs for p in phases_last), "n_jac": sum(p.n_jac for p in phases_last),
@@ -253,15 +259,18 @@ def table3(repeats: int = 3, rtol: float = 1e-6) -> dict:
 
 
 def sweep_throughput(n_points: int = 200, repeats: int = 3) -> dict:
+    """One branch (balanced: Newton + eigenvalues) serially, and every fixed point
+    (--branch all: multi-start Newton + eigenvalues) serial against the process pool."""
     from .config import defaults
     from .sweep import sweep
 
     cfg = defaults().replace(blades__missing=[3])
     rpms = np.linspace(5000, 20000, n_points)
     sweep(cfg, rpms[:2], "balanced", executor="serial")
-    res = alternate({"serial": lambda: sweep(cfg, rpms, "balanced", executor="serial"),
-                     "process": lambda: sweep(cfg, rpms, "balanced", executor="process")}, repeats)
-    return {"points": n_points, "serial": res["serial"], "process": res["process"],
+    one = alternate({"serial": lambda: sweep(cfg, rpms, "balanced", executor="serial")}, repeats)["serial"]
+    res = alternate({"serial": lambda: sweep(cfg, rpms, "all", executor="serial"),
+                     "process": lambda: sweep(cfg, rpms, "all", executor="process")}, repeats)
+    return {"points": n_points, "balanced_serial": one, "serial": res["serial"], "process": res["process"],
             "per_second_serial": n_points / res["serial"]["median"], "per_second_process": n_points / res["process"]["median"]}
 
 
@@ -342,6 +351,11 @@ def render(r: dict) -> str:
             out.append(f"| {e['blades']} | {e['dof']} | {_us(f['compiled'])} | {_us(f['vm'])} | {_us(lam) if lam else 'not built'} | "
                        f"{f['vm']['median'] / f['compiled']['median']:.1f} | {lam['median'] / f['compiled']['median'] if lam else float('nan'):.0f} | "
                        f"{_us(j['compiled'])} | {_us(j['vm'])} | {j['vm']['median'] / j['compiled']['median']:.1f} |")
+        for e in r["eval"]:
+            if "baked" in e["f"]:
+                b, c = e["f"]["baked"], e["f"]["compiled"]
+                out += ["", f"Bake mode ({e['blades']} blades): f with the parameters folded in as constants takes "
+                        f"{_us(b)} us against {_us(c)} us: ratio {c['median'] / b['median']:.2f} (> 1 means baking is faster)."]
         out += ["", "The lambdify baseline solves M qdd = F with numpy's dense solver (what a user would write); "
                 "building the lambdified functions costs " + ", ".join(f"{e['lambdify_build_s']:.0f} s ({e['blades']} blades)" for e in r["eval"] if e["lambdify_build_s"]) + "; beyond 32 blades it is not built.", ""]
     if "table3" in r:
@@ -355,10 +369,12 @@ def render(r: dict) -> str:
                 f"(counts x the median cost of one call). Building the lambdified models (not timed above): {t['lambdify_build_s']:.0f} s.", ""]
     if "sweep" in r:
         s = r["sweep"]
-        out += [f"## Sweep throughput ({s['points']} speeds, balanced branch: Newton + eigenvalues)", "",
+        out += [f"## Sweep throughput ({s['points']} speeds, one blade lost, with AB)", "",
+                f"One branch (balanced: Newton + eigenvalues), serial: {_s(s['balanced_serial'])} s for {s['points']} speeds.", "",
+                "Every fixed point (`--branch all`: multi-start Newton, eigenvalues of each):", "",
                 "| executor | wall (s) | points per second |", "|---|---|---|",
-                f"| serial | {_s(s['serial'])} | {s['per_second_serial']:.0f} |",
-                f"| process pool ({m['cores']} workers) | {_s(s['process'])} | {s['per_second_process']:.0f} |", "",
+                f"| serial | {_s(s['serial'])} | {s['per_second_serial']:.1f} |",
+                f"| process pool ({m['cores']} workers) | {_s(s['process'])} | {s['per_second_process']:.1f} |", "",
                 f"Parallel / serial speed-up: **{s['serial']['median'] / s['process']['median']:.2f}x**.", ""]
     if "scale" in r:
         s = r["scale"]
@@ -386,7 +402,7 @@ def main(argv=None) -> int:
         "derive": lambda: derivation_times(blades=(8, 16) if args.quick else (8, 16, 32, 64), repeats=1 if args.quick else 2),
         "generate": lambda: generation_times(rep),
         "eval": lambda: eval_costs(blades=(8,) if args.quick else (8, 32, 64)),
-        "table3": lambda: table3(repeats=1 if args.quick else 2),
+        "table3": lambda: table3(repeats=2 if args.quick else 5),
         "sweep": lambda: sweep_throughput(),
         "scale": scale_64x5,
     }

@@ -43,14 +43,19 @@ def _config(path):
     return config_mod.load(path)
 
 
-def _finite(name: str, value: float, lo: float | None = None) -> float:
-    if not math.isfinite(value) or (lo is not None and value < lo):
-        raise UserError(f"{name} must be a finite number" + (f" >= {lo}" if lo is not None else "") + f", got {value}")
-    return value
+def _finite_json(obj):
+    """Non-finite numbers become null (JSON has no NaN); callers flag what failed."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_json(v) for v in obj]
+    return obj
 
 
 def _print_json(obj) -> None:
-    sys.stdout.write(json.dumps(obj, indent=1, allow_nan=False) + "\n")
+    sys.stdout.write(json.dumps(_finite_json(obj), indent=1, allow_nan=False) + "\n")
 
 
 def _load_model(structure):
@@ -67,6 +72,8 @@ def cmd_generate(args) -> int:
     from .loader import LoadReport, ensure_binary, ensure_sources, generated_root
 
     if args.committed:
+        if args.config:
+            raise UserError("--committed regenerates the committed models; it takes no --config")
         from .committed import regenerate_committed
 
         for path, changed in regenerate_committed():
@@ -88,10 +95,14 @@ def cmd_generate(args) -> int:
 
 def cmd_compare_paper(args) -> int:
     from ..derive.compare import compare, write_report
+    from .commands import _writable_dir
 
-    out = Path(args.out)
+    out = _writable_dir(Path(args.out))
     comparison = compare()
-    path = write_report(out, comparison)
+    try:
+        path = write_report(out, comparison)
+    except OSError as e:
+        raise UserError(f"--out {out}: {e.strerror or e}") from None
     counts = {}
     for d in comparison.disagreements:
         counts[d.verdict] = counts.get(d.verdict, 0) + 1
@@ -120,7 +131,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _line(text) -> str:
+    """One printable line: control characters escaped, newlines folded."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in " ".join(str(text).split()))
+
+
 def main(argv=None) -> int:
+    import numpy as np
+
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -129,15 +147,23 @@ def main(argv=None) -> int:
             try:
                 return args.func(args)
             finally:
+                seen = set()
                 for w in caught:
-                    print(f"autobal: warning: {w.message}", file=sys.stderr)
+                    text = _line(w.message)
+                    if text not in seen:  # one line per distinct warning
+                        seen.add(text)
+                        print(f"autobal: warning: {text}", file=sys.stderr)
     except (UserError, config_mod.ConfigError) as e:
-        print(f"autobal: error: {e}", file=sys.stderr)
+        print(f"autobal: error: {_line(e)}", file=sys.stderr)
         return EXIT_USER
     except NumericalFailure as e:
         if e.payload is not None:
             _print_json(e.payload)
-        print(f"autobal: numerical failure: {e}", file=sys.stderr)
+        print(f"autobal: numerical failure: {_line(e)}", file=sys.stderr)
+        return EXIT_NUMERIC
+    except (np.linalg.LinAlgError, FloatingPointError, OverflowError, ZeroDivisionError) as e:
+        print(f"autobal: numerical failure: {type(e).__name__}: {_line(e)} (the parameters may be far outside "
+              "the model's range)", file=sys.stderr)
         return EXIT_NUMERIC
     except KeyboardInterrupt:
         print("autobal: interrupted", file=sys.stderr)

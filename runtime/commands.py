@@ -7,6 +7,7 @@ the interface's JSON (or a short table without --json).
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -14,17 +15,37 @@ from pathlib import Path
 import numpy as np
 
 from . import analysis
-from .cli import NumericalFailure, UserError, _config, _finite, _print_json
+from .analysis import BadRequest
+from .cli import NumericalFailure, UserError, _config, _print_json
 
 BRANCHES = ("balanced", "merged", "opposed", "all", "none")
 
 
-def _rpm(value: str) -> float:
+MAX_RPM = 1e6  # far beyond any rotor; keeps Omega^2 and Omega^4 terms finite
+
+
+def _rpm(value: str, name: str = "--rpm") -> float:
     try:
         v = float(value)
     except ValueError:
-        raise UserError(f"--rpm must be a number, got {value!r}") from None
-    return _finite("--rpm", v, 0.0)
+        raise UserError(f"{name} must be a number, got {value!r}") from None
+    if not (math.isfinite(v) and 0.0 <= v <= MAX_RPM):
+        raise UserError(f"{name} must lie in [0, {MAX_RPM:g}] rpm, got {value}")
+    return v
+
+
+def _writable_dir(path: Path, name: str = "--out") -> Path:
+    """Check, without creating anything, that ``path`` can become an output directory."""
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{name} {path} exists and is not a directory")
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise UserError(f"{name} {path}: cannot create a directory under {probe}")
+    return path
 
 
 def _emit(args, payload: dict, text: str) -> None:
@@ -50,7 +71,7 @@ def cmd_equilibrium(args) -> int:
     rpm = _rpm(args.rpm)
     try:
         result = analysis.equilibrium_set(cfg, rpm, args.branch)
-    except ValueError as e:
+    except BadRequest as e:
         raise UserError(str(e)) from None
     _check_converged(result["solutions"], f"equilibrium at {rpm:g} rpm", result)
     lines = [f"{rpm:g} rpm"]
@@ -72,7 +93,7 @@ def cmd_modes(args) -> int:
     rpm = _rpm(args.rpm)
     try:
         result = analysis.modes(cfg, rpm)
-    except ValueError as e:
+    except BadRequest as e:
         raise UserError(str(e)) from None
     except analysis.EquilibriumFailure as e:
         raise NumericalFailure(str(e), {"rpm": rpm, "converged": False}) from None
@@ -88,9 +109,9 @@ def cmd_modes(args) -> int:
 def cmd_min_damping(args) -> int:
     cfg = _config(args.config)
     rpm = _rpm(args.rpm)
-    c_max = _finite("--c-b-max", float(args.c_b_max), 0.0)
-    if c_max <= 0:
-        raise UserError("--c-b-max must be > 0")
+    c_max = float(args.c_b_max)
+    if not (math.isfinite(c_max) and 0 < c_max <= 1e6):
+        raise UserError(f"--c-b-max must lie in (0, 1e6] kg/s, got {args.c_b_max}")
     try:
         res = analysis.min_damping(cfg, rpm, c_max)
     except analysis.EquilibriumFailure as e:
@@ -108,15 +129,30 @@ def cmd_sweep(args) -> int:
     from .sweep import sweep
 
     cfg = _config(args.config)
-    a, b = _rpm(args.rpm_from), _rpm(args.rpm_to)
-    if args.steps < 1:
-        raise UserError("--steps must be >= 1")
+    a, b = _rpm(args.rpm_from, "--rpm-from"), _rpm(args.rpm_to, "--rpm-to")
+    if not 1 <= args.steps <= 100_000:
+        raise UserError("--steps must lie in 1..100000")
     rpms = list(np.linspace(a, b, args.steps)) if args.steps > 1 else [a]
+    ends = None
     try:
-        points = sweep(cfg, rpms, args.branch, executor=args.executor, scheduler=args.scheduler, progress=True)
-    except ValueError as e:
+        if args.continuation:
+            from .continuation import branches
+
+            conts = branches(cfg, rpms, executor=args.executor)
+            if args.branch not in ("all", "none"):
+                conts = [c for c in conts if c["branch"] == args.branch]
+            points = [{"rpm": float(r), "solutions": [], "absent": []} for r in rpms]
+            for c in conts:
+                for r, s in zip(c["rpm"], c["solutions"]):
+                    points[[float(x) for x in rpms].index(r)]["solutions"].append(s)
+            ends = [{"branch": c["branch"], "ended_at_rpm": c["ended_at_rpm"], "reason": c["reason"]} for c in conts]
+        else:
+            points = sweep(cfg, rpms, args.branch, executor=args.executor, scheduler=args.scheduler, progress=True)
+    except BadRequest as e:
         raise UserError(str(e)) from None
     payload = {"points": points}
+    if ends is not None:
+        payload["branches"] = ends
     bad = [(pt["rpm"], s) for pt in points for s in pt["solutions"] if not s["converged"]]
     if bad:
         rpm, s = bad[0]
@@ -165,9 +201,11 @@ def cmd_simulate(args) -> int:
 
     cfg = _config(args.config)
     rpm = _rpm(args.rpm)
-    t_end = _finite("--t-end", float(args.t_end), 0.0)
-    if t_end <= 0:
-        raise UserError("--t-end must be > 0")
+    t_end = float(args.t_end)
+    if not (math.isfinite(t_end) and 1e-4 <= t_end <= 1e4):
+        raise UserError(f"--t-end must lie in [1e-4, 1e4] s, got {args.t_end}")
+    if not (math.isfinite(args.rtol) and 1e-13 <= args.rtol <= 1e-2):
+        raise UserError(f"--rtol must lie in [1e-13, 1e-2], got {args.rtol}")
     events = parse_events(args.events, t_end, cfg)
     balls = None
     if args.ball_angles is not None:
@@ -177,9 +215,7 @@ def cmd_simulate(args) -> int:
             raise UserError(f"--ball-angles must be comma-separated degrees, got {args.ball_angles!r}") from None
         if len(balls) != cfg.structure.n_balls or not all(math.isfinite(v) for v in balls):
             raise UserError(f"--ball-angles needs {cfg.structure.n_balls} finite angles, got {args.ball_angles!r}")
-    out_dir = Path(args.out) if args.out else None
-    if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
-        raise UserError(f"--out {out_dir} exists and is not a directory")
+    out_dir = _writable_dir(Path(args.out)) if args.out else None
     if args.format not in ("npz", "csv"):
         raise UserError("--format must be npz or csv")
     try:
@@ -197,7 +233,10 @@ def cmd_simulate(args) -> int:
     payload = {"rpm": rpm, "initial_state": start, "phases": [ph.summary() for ph in phases],
                "wall_time_s": wall, "n_rhs": sum(ph.n_rhs for ph in phases), "n_jacobian": sum(ph.n_jac for ph in phases)}
     if out_dir is not None:
-        payload["timeseries"] = str(sim.write_timeseries(phases, out_dir, args.format))
+        try:
+            payload["timeseries"] = str(sim.write_timeseries(phases, out_dir, args.format))
+        except OSError as e:
+            raise UserError(f"--out {out_dir}: {e.strerror or e}") from None
     lines = [f"{ph['t_start']:.3f}-{ph['t_end']:.3f} s  lost {ph['blades_lost']}  peak {ph['peak_bearing_load_N']:.1f} N  "
              f"final {ph['final_bearing_load_N']:.2f} N  balls {ph['final_ball_angles_deg']}" for ph in payload["phases"]]
     _emit(args, payload, "\n".join(lines))
@@ -211,10 +250,11 @@ def cmd_paper(args) -> int:
     from .paper import run_paper
     from .report import headline_text
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out} exists and is not a directory")
-    result = run_paper(out, fine=args.fine, executor=args.executor)
+    out = _writable_dir(Path(args.out))
+    try:
+        result = run_paper(out, fine=args.fine, executor=args.executor)
+    except OSError as e:
+        raise UserError(f"--out {out}: {e.strerror or e}") from None
     print(headline_text(result["rows"]))
     print(f"\nreport: {result['report']['report.md']} (and report.html); figures in {out}/")
     return 0
@@ -256,6 +296,9 @@ def add_commands(sub) -> None:
     w.add_argument("--steps", required=True, type=int)
     w.add_argument("--branch", choices=BRANCHES, default="all")
     w.add_argument("--executor", choices=("serial", "process", "dask"), default="process")
+    w.add_argument("--continuation", action="store_true",
+                   help="follow each branch found at the first speed (previous solution as guess, step halving) "
+                        "and report where branches end")
     w.add_argument("--scheduler", help="dask.distributed scheduler address (with --executor dask)")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_sweep)

@@ -28,6 +28,7 @@ class ConfigError(ValueError):
 
 # (section, key) -> (default, kind, check, range text)
 POSITIVE, NONNEG, ANY, FRACTION = "positive", "nonneg", "any", "fraction"
+MAX_MAGNITUDE = 1e15  # no SI value of this model comes near; beyond it the arithmetic overflows
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "torsional_damping": Key(0.0205, "float", NONNEG, doc="c_t, N m s (twist rate)"),
     },
     "blades": {
-        "count": Key(8, "int", lo=1, doc="N_b"),
+        "count": Key(8, "int", lo=1, hi=256, doc="N_b"),
         "modes": Key(3, "int", lo=1, hi=5, doc="N_m"),
         "length": Key(0.080, "float", POSITIVE, doc="L, m"),
         "width": Key(0.020, "float", POSITIVE, doc="b, m"),
@@ -77,7 +78,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "length_loss": Key({}, "length_loss", doc="blade number -> fraction of length lost, in [0, 1)"),
     },
     "autobalancer": {
-        "balls": Key(2, "int", lo=0, doc="N_ball, 0 = no autobalancer"),
+        "balls": Key(2, "int", lo=0, hi=16, doc="N_ball, 0 = no autobalancer"),
         "track_radius": Key(0.025, "float", POSITIVE, doc="R_b, m"),
         "ball_diameter": Key(0.013, "float", POSITIVE, doc="D_b, m"),
         "ball_density": Key(7870.0, "float", POSITIVE, doc="rho_b, kg/m^3"),
@@ -98,10 +99,13 @@ def _check_value(section: str, key: str, spec: Key, value):
     where = f"[{section}] {key}"
     if spec.kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} must be a number, got {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise ConfigError(f"{where} must be finite, got {value!r}")
+            raise ConfigError(f"{where} must be a number ({spec.range_text()}), got {value!r}")
+        try:
+            value = float(value)
+        except OverflowError:
+            raise ConfigError(f"{where} is too large: must be {spec.range_text()} and below {MAX_MAGNITUDE:g}") from None
+        if not math.isfinite(value) or abs(value) > MAX_MAGNITUDE:
+            raise ConfigError(f"{where} = {value!r} is out of range: must be {spec.range_text()} and below {MAX_MAGNITUDE:g}")
         if spec.rule == POSITIVE and not value > 0:
             raise ConfigError(f"{where} = {value!r} is out of range: must be {spec.range_text()}")
         if spec.rule == NONNEG and not value >= 0:
@@ -130,8 +134,10 @@ def _check_value(section: str, key: str, spec: Key, value):
                 blade = int(k)
             except (TypeError, ValueError):
                 raise ConfigError(f"{where} has a key {k!r} that is not a blade number") from None
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= float(v) < 1:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1:
                 raise ConfigError(f"{where} [{k}] = {v!r} is out of range: must be a fraction in [0, 1)")
+            if blade in out:
+                raise ConfigError(f"{where} names blade {blade} twice")
             out[blade] = float(v)
         return out
     raise AssertionError(spec.kind)
@@ -248,6 +254,12 @@ def _cross_checks(cfg: Config) -> None:
         cfg.structure
     except StructureError as e:
         raise ConfigError(f"[blades] {e}") from None
+    derived = {"[blades] mass per length (density x width x thickness)": cfg.blade_mass_per_length(),
+               "[blades] bending stiffness E b t^3 / 12": cfg.blade_bending_stiffness(),
+               "[autobalancer] ball mass (ball_density x pi D_b^3 / 6)": cfg.ball_mass}
+    for name, value in derived.items():
+        if not (math.isfinite(value) and 0 < value < MAX_MAGNITUDE):
+            raise ConfigError(f"{name} = {value!r} is out of range: must lie in (0, {MAX_MAGNITUDE:g})")
 
 
 def load(path: str | Path | None) -> Config:

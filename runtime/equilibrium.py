@@ -211,6 +211,8 @@ def sync_force(model, p, lay: Layout):
     delta, J0, r0 = _linear_response(model, p, q0, lay, clamp_hub=True)
     r_hub = r0[lay.hub] + J0[np.ix_(lay.hub, lay.elastic)] @ delta[lay.elastic]
     cap = lay.n_balls * _p(model, p, "m_b") * _p(model, p, "R_b") * _p(model, p, "Omega") ** 2
+    if not cap > 0:  # at standstill the balls carry no force: nothing to balance with
+        return np.array([math.inf, 0.0]), q0 + delta
     return r_hub / cap, q0 + delta
 
 
@@ -218,7 +220,7 @@ def balanced_seed(model, p, lay: Layout):
     """(q guess or None, gamma): Eq. (26) for two balls."""
     u, q = sync_force(model, p, lay)
     gamma = float(np.hypot(*u))
-    if lay.n_balls != 2 or gamma > 1:
+    if lay.n_balls != 2 or not gamma <= 1:
         return None, gamma
     alpha, half = math.atan2(u[1], u[0]), math.acos(min(1.0, gamma))
     q = q.copy()
@@ -415,12 +417,20 @@ def all_equilibria(model, p, lay: Layout, grid: int = 8) -> list[Equilibrium]:
                 q[lay.hub] = 0.0
                 q[lay.balls] = [a, c]
                 seeds.append(q)
+    failures = []
     for s in seeds:
         e = _finish(model, p, "?", s, lay, gamma)
-        if not e.converged or any(_same(e.q, f.q, lay) for f in found):
+        if not e.converged:
+            failures.append(e)
+            continue
+        if any(_same(e.q, f.q, lay) for f in found):
             continue
         e.branch = classify(e.q, lay)
         found.append(e)
+    if not found and failures:  # nothing converged: report the best failure, never an empty success
+        best = min(failures, key=lambda e: e.newton.residual)
+        best.branch = "none found"
+        return [best]
     order = {"balanced": 0, "merged": 1, "opposed": 2, "other": 3}
     found.sort(key=lambda e: (order.get(e.branch, 9), tuple(np.round(e.q[lay.balls], 6))))
     return found

@@ -66,7 +66,8 @@ class CFunction:
             nrow, ncol, idx = _dense_index(sp_out(i))
             buf = np.zeros(len(idx))
             self._res[i] = buf.ctypes.data
-            self._outs.append((nrow, ncol, idx, buf))
+            dense = len(idx) == nrow * ncol and np.array_equal(idx, np.arange(nrow * ncol).reshape(nrow, ncol).T.ravel())
+            self._outs.append((nrow, ncol, None if dense else idx, buf))
         self._keep = []
 
     def bind(self, *inputs):
@@ -78,19 +79,23 @@ class CFunction:
         return lambda: (keep, fn(args, res, iw, w, 0))[1]
 
     def __call__(self, *inputs):
+        if len(inputs) != len(self._in_sizes):
+            raise TypeError(f"{self.name} takes {len(self._in_sizes)} inputs, got {len(inputs)}")
         keep = []
         for i, (a, n) in enumerate(zip(inputs, self._in_sizes)):
-            arr = np.ascontiguousarray(a, dtype=float).reshape(-1)
+            arr = a if (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous) else \
+                np.ascontiguousarray(a, dtype=float)
             if arr.size != n:
                 raise ValueError(f"{self.name}: input {i} has {arr.size} values, expected {n}")
             keep.append(arr)
             self._args[i] = arr.ctypes.data
-        if len(inputs) != len(self._in_sizes):
-            raise TypeError(f"{self.name} takes {len(self._in_sizes)} inputs, got {len(inputs)}")
         if self._fn(self._args, self._res, self._iw, self._w, 0):
             raise FloatingPointError(f"{self.name} failed")
         out = []
         for nrow, ncol, idx, buf in self._outs:
+            if idx is None:  # dense, column-major: no scatter needed
+                out.append(buf.copy() if ncol == 1 else buf.reshape(ncol, nrow).T.copy())
+                continue
             dense = np.zeros(nrow * ncol)
             dense[idx] = buf
             out.append(dense.reshape(nrow, ncol) if ncol > 1 else dense)

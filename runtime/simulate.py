@@ -120,9 +120,14 @@ def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, atol=None, progress=Non
         return model.rhs_jacobian(x, p)
 
     x, info = odeint(f, x0, t, Dfun=jac, rtol=rtol, atol=atol, full_output=True, mxstep=5_000_000)
-    if info.get("message", "") != "Integration successful.":
-        reached = float(info["tcur"][-1]) if len(info.get("tcur", [])) else t0
-        raise IntegrationError(f"integration failed near t = {reached:.6g} s: {info.get('message')}", reached)
+    ok = info.get("message", "") == "Integration successful." and np.all(np.isfinite(x))
+    if not ok:
+        # tcur is valid only up to the last output time reached; later entries are not set
+        tcur = np.asarray(info.get("tcur", []), dtype=float)
+        good = np.flatnonzero(np.isfinite(tcur) & (tcur >= t0) & (tcur <= t1 + 1e-12) & np.all(np.isfinite(x[1:]), axis=1))
+        reached = float(tcur[good[:np.argmax(np.diff(np.r_[good, -9]) != 1) + 1]].max()) if good.size and good[0] == 0 else t0
+        why = info.get("message", "") if info.get("message", "") != "Integration successful." else "non-finite state"
+        raise IntegrationError(f"integration failed near t = {reached:.6g} s: {why}", reached)
     if progress is not None:
         progress(t1 - last[0])
     return t, x, counts[0], counts[1]
@@ -206,8 +211,9 @@ def run(cfg, rpm: float, x0, t_end: float, events, progress: bool = False, rtol:
         bar = tqdm(total=t_end, unit="s", desc=f"simulate {rpm:g} rpm", file=sys.stderr,
                    bar_format="{l_bar}{bar}| {n:.3f}/{total:.3f} s [{elapsed}<{remaining}]")
     try:
+        step = (lambda dt: bar.update(max(0.0, min(dt, bar.total - bar.n)))) if bar else None
         return simulate(model_of, cfg.structure, lambda m: cfg.parameters(rpm, m.structure.present), x0, t_end,
-                        events, rpm, points_per_rev, rtol, bar.update if bar else None)
+                        events, rpm, points_per_rev, rtol, step)
     finally:
         if bar:
             bar.close()

@@ -21,7 +21,7 @@ def sweep(cfg: Config, rpms, branch: str = "all", executor: str = "process", sch
           progress: bool = False) -> list[dict]:
     """``equilibrium`` solution sets at each of ``rpms`` (interface ``sweep``)."""
     if cfg.structure.n_balls == 0 and branch not in ("all", "none"):
-        raise ValueError(f"branch {branch!r} needs balls; this configuration has none")
+        raise analysis.BadRequest(f"branch {branch!r} needs balls; this configuration has none")
     analysis.model_of(cfg.structure)  # generate / compile once, before the workers start
     pieces = [(cfg, float(r), branch) for r in rpms]
     return run_pieces(_point, pieces, executor, scheduler, progress="sweep" if progress else None)

@@ -272,3 +272,14 @@ def test_standalone_example_program(tmp_path, rng):
         assert vg.returncode == 0, vg.stderr[:2000]
     bad = subprocess.run([str(work / "example"), str(work / "params.txt"), "1.0"], capture_output=True, text=True)
     assert bad.returncode == 2 and "usage" in bad.stderr
+
+
+def test_bake_mode_folds_parameters_and_agrees(rng):
+    st = Structure(form="paper", **SMALL)
+    m = loaded(form="paper", **SMALL)
+    x, p = _random_point(model_of(form="paper", **SMALL), rng, st)
+    baked = loader.load(st, bake=dict(zip(m.parameter_names, map(float, p))))
+    assert baked.source_dir != m.source_dir  # its own source key
+    np.testing.assert_allclose(baked.rhs(x, p), m.rhs(x, p), rtol=1e-11, atol=1e-12 * np.abs(m.rhs(x, p)).max())
+    # p is ignored once baked: another parameter vector gives the baked values
+    np.testing.assert_allclose(baked.rhs(x, 2 * p), m.rhs(x, p), rtol=1e-11, atol=1e-12 * np.abs(m.rhs(x, p)).max())

@@ -101,10 +101,54 @@ def test_integers_are_accepted_for_floats():
     assert isinstance(c.get("bearing", "stiffness"), float)
 
 
-def test_example_of_the_interface_parses():
-    text = Path(__file__).resolve().parents[1].joinpath("docs").glob("*.toml")
-    for f in text:  # any example config shipped in docs/ must validate
-        load(f)
+INTERFACE_EXAMPLE = """
+[hub]
+radius = 0.025            # R_h, m
+mass = 0.0704             # m_h, kg
+polar_inertia = 2.991e-5  # J_h, kg m^2
+eccentricity = 1e-7       # e_cc, m
+
+[bearing]
+stiffness = 2.416e4       # k_s, N/m
+damping = 2.133           # c_s, kg/s
+
+[shaft]
+torsional_stiffness = 1035.6   # k_t, N m
+torsional_damping = 0.0205     # c_t, N m s
+
+[blades]
+count = 8
+modes = 3
+length = 0.080
+width = 0.020
+thickness = 0.0015
+density = 2800.0
+modulus = 75e9
+loss_factor = 1e-5
+drag = 0.05
+missing = []
+length_loss = {}
+
+[autobalancer]
+balls = 2
+track_radius = 0.025
+ball_diameter = 0.013
+ball_density = 7870.0
+damping = 0.02
+
+[model]
+form = "exact"
+"""
+
+
+def test_the_interface_example_is_every_key_at_its_default():
+    """The block of shared/spec/interface.md names every key, each at its default."""
+    c = loads(INTERFACE_EXAMPLE)
+    assert c.values == defaults().values
+    import tomllib
+
+    doc = tomllib.loads(INTERFACE_EXAMPLE)
+    assert {s: set(k) for s, k in doc.items()} == {s: set(k) for s, k in cfgmod.SCHEMA.items()}
 
 
 # -- parameters: order of symbols.parameter_names ---------------------------------------------------
@@ -329,13 +373,13 @@ def test_modes_bounds_are_allowed(value):
 @pytest.mark.parametrize("value", [0, -1, -8])
 def test_blade_count_at_least_one(value):
     msg = _error(f"[blades]\ncount = {value}\n")
-    assert "[blades] count" in msg and ">= 1" in msg, msg
+    assert "[blades] count" in msg and "1..256" in msg, msg
 
 
 @pytest.mark.parametrize("value", [-1, -2])
 def test_balls_nonnegative(value):
     msg = _error(f"[autobalancer]\nballs = {value}\n")
-    assert "[autobalancer] balls" in msg and ">= 0" in msg, msg
+    assert "[autobalancer] balls" in msg and "0..16" in msg, msg
 
 
 def test_no_balls_is_allowed():
@@ -440,3 +484,31 @@ def test_error_messages_are_single_lines_for_a_catalogue():
              "[blades]\ncount = 0\n", '[blades]\nlength_loss = { "x" = 0.5 }\n', "a = [\n"]
     for t in texts:
         _error(t)  # asserts one line
+
+
+# -- numbers at the edge of the float range -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("text", [
+    "[hub]\nmass = 1" + "0" * 400 + "\n",  # a TOML integer beyond the float range
+    "[hub]\neccentricity = -1" + "0" * 400 + "\n",
+    '[blades]\nlength_loss = { "2" = 1' + "0" * 400 + " }\n",
+])
+def test_integers_beyond_the_float_range_are_config_errors(text):
+    """tomllib returns exact Python ints; float() of one beyond 1.8e308 raises OverflowError."""
+    msg = _error(text)
+    assert "[" in msg
+
+
+@pytest.mark.parametrize("text", [
+    "[blades]\nthickness = 1.7e308\n",  # E b t^3 / 12 overflows
+    "[autobalancer]\nball_diameter = 1e200\ntrack_radius = 1e201\n",  # rho pi D^3 / 6 overflows
+])
+def test_derived_parameters_never_overflow_silently(text):
+    """A value that passes must give finite parameters; otherwise it is a ConfigError."""
+    try:
+        c = loads(text)
+        p = c.parameters(15000.0)
+    except ConfigError:
+        return
+    assert np.all(np.isfinite(p))
