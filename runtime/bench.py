@@ -89,7 +89,7 @@ def derivation_times(blades=(8, 16, 32, 64), modes=(3, 5), forms=("exact", "pape
                     model.residual
                     print(json.dumps({{"templates": t_templates, "total": time.perf_counter() - t}}))
                 """
-                samples = [_subprocess(code) for _ in range(repeats)]
+                samples = [_subprocess(code) for _ in range(repeats if n <= 16 else 1)]
                 rows.append({"blades": n, "modes": m, "form": form,
                              "templates": stats([s["templates"] for s in samples]),
                              "total": stats([s["total"] for s in samples])})
@@ -330,6 +330,10 @@ def render(r: dict) -> str:
            f"{m['compiler']}. Timings are min / median / max of repeats; every ratio is of medians measured "
            "side by side in this run (A and B alternated).", ""]
     if "derive" in r:
+        both = [d for d in r["derive"] if d["blades"] == 8 and d["modes"] == 3]
+        if both:
+            out += [f"The paper's model (8 blades, 3 modes, 2 balls) derives from nothing, both forms, in "
+                    f"{sum(d['total']['median'] for d in both):.1f} s (medians, one fresh process per form).", ""]
         out += ["## Derivation from nothing (fresh process), 2 balls", "",
                 "| blades | modes | form | component templates (s) | + whole composed residual (s) |", "|---|---|---|---|---|"]
         out += [f"| {d['blades']} | {d['modes']} | {d['form']} | {_s(d['templates'])} | {_s(d['total'])} |" for d in r["derive"]]
