@@ -106,7 +106,7 @@ class ComponentSX:
         return values
 
     def functions(self) -> dict[str, ca.Function]:
-        """``<kind>_blocks``, ``<kind>_jacobian``, ``<kind>_energy`` and, for leaves, ``<kind>_schur``."""
+        """``<kind>_blocks``, ``<kind>_jacobian``, ``<kind>_energy`` and, for leaves, ``<kind>_elim``."""
         kind, n, M, F = self.kind, self.n_own, self.mass, self.force
         fn = lambda name, outs, names: ca.Function(f"{kind}_{name}", self.args, outs, self.INPUTS, names)
         out = {
@@ -115,13 +115,17 @@ class ComponentSX:
             "energy": fn("energy", self.energies, ["T", "V", "h"]),
         }
         if n:
-            # Eliminate the own coordinates: X = M_ll^-1 [M_lh, F_l], S = M_hh - M_hl X.
+            # Eliminate the own coordinates: X = M_ll^-1 [M_lh, F_l], S = M_hh - M_hl X.  A
+            # function of the blocks only, so the model's expressions are emitted once (in
+            # <kind>_blocks) and this stays small.
+            Mb, Fb = ca.SX.sym("M", 3 + n, 3 + n), ca.SX.sym("F", 3 + n)
             own = list(range(3, 3 + n))
-            Minv = _solve(M[own, own], ca.SX.eye(n))
-            X = Minv @ ca.horzcat(M[own, HUB], F[own])
-            S = M[HUB, HUB] - M[HUB, own] @ X[:, :3]
-            g = F[HUB] - M[HUB, own] @ X[:, 3]
-            out["schur"] = fn("schur", [S, g, X, Minv, M[HUB, own]], ["S", "g", "X", "M_ll_inv", "M_hl"])
+            Minv = _solve(Mb[own, own], ca.SX.eye(n))
+            X = Minv @ ca.horzcat(Mb[own, HUB], Fb[own])
+            S = Mb[HUB, HUB] - Mb[HUB, own] @ X[:, :3]
+            g = Fb[HUB] - Mb[HUB, own] @ X[:, 3]
+            out["elim"] = ca.Function(f"{kind}_elim", [Mb, Fb], [S, g, X, Minv, Mb[HUB, own]],
+                                      ["M", "F"], ["S", "g", "X", "M_ll_inv", "M_hl"])
         return out
 
 
@@ -187,7 +191,7 @@ class Composition:
     def blocks(self, q, qd):
         """(M, F) over all coordinates."""
         N = self.N
-        M, F = ca.MX.zeros(N, N), ca.MX.zeros(N)
+        M, F = ca.MX(N, N), ca.MX(N, 1)  # structural zeros: the arrowhead stays sparse
         for kind, own, pb in self._parts():
             Mc, Fc = self._call(kind, "blocks", q, qd, own, pb)
             idx = HUB + own
@@ -198,7 +202,7 @@ class Composition:
     def residual_jacobian(self, q, qd, qdd):
         """(dE/dq, dE/dqd), N x N each, E = M(q) q_dd - F(q, q_d)."""
         N = self.N
-        Jq, Jqd = ca.MX.zeros(N, N), ca.MX.zeros(N, N)
+        Jq, Jqd = ca.MX(N, N), ca.MX(N, N)
         for kind, own, pb in self._parts():
             jq, jqd = self._call(kind, "jacobian", q, qd, own, pb, qdd)
             idx = HUB + own
@@ -213,7 +217,7 @@ class Composition:
         G = g if rhs_extra is None else ca.horzcat(g, rhs_extra[HUB, :])
         elim = []
         for kind, own, pb in self.leaves:
-            Sc, gc, X, Minv, Mhl = self._call(kind, "schur", q, qd, own, pb)
+            Sc, gc, X, Minv, Mhl = self.fns[kind]["elim"](*self._call(kind, "blocks", q, qd, own, pb))
             S = S + Sc  # each leaf's M_hh - M_hl X
             if rhs_extra is None:
                 G = G + gc
@@ -247,7 +251,7 @@ class Composition:
         a = self.accelerations(q, qd)
         Jq, Jqd = self.residual_jacobian(q, qd, a)
         sol = self.accelerations(q, qd, -ca.horzcat(Jq, Jqd))  # [a, -M^-1 dE/dx]
-        A = ca.vertcat(ca.horzcat(ca.MX.zeros(N, N), ca.MX.eye(N)), sol[:, 1:])
+        A = ca.vertcat(ca.horzcat(ca.MX(N, N), ca.MX.eye(N)), sol[:, 1:])
         qq, qqd = ca.MX.sym("q", N), ca.MX.sym("qd", N)
         zero = ca.MX.zeros(N)
         M_s, F_s = self.blocks(qq, zero)  # M does not depend on qd; F_s = F(q, 0)

@@ -67,19 +67,22 @@ def _plot_branches(ax, table, key, ylog=False, transform=None):
         ax.set_yscale("log")
 
 
-def response_no_ab(table, ranges, path) -> Path:
+def response_no_ab(table, ranges, path, peak=None) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     d = table["none"]
     _shade(axes[0], ranges, "unstable (regions I)")
     axes[0].semilogy(d["rpm"], d["load"], "k-", lw=1.2, label="no AB")
+    if peak is not None:
+        axes[0].semilogy([peak[0]], [peak[1]], "rv", ms=6, label=f"peak {peak[1]:.0f} N at {peak[0]:.0f} rpm (bounded search)")
     axes[0].set_xlabel("rotation speed (rpm)")
     axes[0].set_ylabel("bearing load ||F_b|| (N)")
     axes[0].set_title("Fig. 7a: bearing load, no AB")
     axes[0].legend()
     _shade(axes[1], ranges)
     tips = d["tips"] * 1e3
-    for j in range(tips.shape[1]):
-        axes[1].plot(d["rpm"], tips[:, j], lw=1, label=f"blade {int(j)}")
+    for j, b in enumerate(d["blades"]):
+        axes[1].plot(d["rpm"], tips[:, j], lw=1, label=f"blade {b}")
+    axes[1].legend(ncol=4, fontsize=7, loc="lower left")
     axes[1].set_xlabel("rotation speed (rpm)")
     axes[1].set_ylabel("blade tip deflection w_tip (mm)")
     axes[1].set_title("Fig. 7b: blade-tip deflections, no AB")
@@ -258,8 +261,9 @@ def transient(run_no_ab, run_ab, events, path_load, path_tips, path_balls, label
 
 def growth_study(rpm, curves: dict, path) -> Path:
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    styles = {"derived, paper form": dict(ls="--", lw=2.2, zorder=3)}
     for name, g in curves.items():
-        ax.plot(rpm, g, lw=1.2, label=name)
+        ax.plot(rpm, g, label=name, **styles.get(name, dict(lw=1.2)))
     ax.axhline(0, color="k", lw=0.8)
     ax.set_xlabel("rotation speed (rpm)")
     ax.set_ylabel("largest real part of the eigenvalues (1/s)")

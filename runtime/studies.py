@@ -94,13 +94,15 @@ def branch_table(points: list[dict]) -> dict:
     for pt in points:
         for s in pt["solutions"]:
             d = out.setdefault(s["branch"], {k: [] for k in ("rpm", "load", "stable", "balls", "tips", "tipmax")})
+            d["blades"] = s["blades"]
             d["rpm"].append(pt["rpm"])
             d["load"].append(s["bearing_load_N"])
             d["stable"].append(s["stable"])
             d["balls"].append(s["ball_angles_deg"])
             d["tips"].append(s["blade_tip_m"])
             d["tipmax"].append(max(abs(t) for t in s["blade_tip_m"]))
-    return {k: {kk: np.array(vv, dtype=float if kk != "stable" else bool) for kk, vv in v.items()} for k, v in out.items()}
+    return {k: {kk: (np.array(vv, dtype=float if kk != "stable" else bool) if kk != "blades" else list(vv))
+                for kk, vv in v.items()} for k, v in out.items()}
 
 
 def stable_fixed_point(points: list[dict]) -> dict:
