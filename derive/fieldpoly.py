@@ -105,13 +105,38 @@ class Algebra:
         return out
 
 
-class FieldPoly:
-    """{(r-power, modes, strains): coefficient}: an integrand along one blade."""
+class _LinearTerms:
+    """{key: coefficient} with the vector-space operations (zero coefficients dropped)."""
 
     __slots__ = ("terms",)
 
     def __init__(self, terms=None):
         self.terms = {k: v for k, v in (terms or {}).items() if v}
+
+    def __add__(self, other):
+        out = defaultdict(int, self.terms)
+        for k, v in other.terms.items():
+            out[k] = out[k] + v
+        return type(self)(out)
+
+    def __neg__(self):
+        return type(self)({k: -v for k, v in self.terms.items()})
+
+    def __sub__(self, other):
+        return self + (-other)
+
+    def scale(self, c):
+        return type(self)({k: c * v for k, v in self.terms.items()})
+
+    def map(self, fn):
+        """Apply a linear map (a derivative, a truncation) to every coefficient."""
+        return type(self)({k: fn(v) for k, v in self.terms.items()})
+
+
+class FieldPoly(_LinearTerms):
+    """{(r-power, modes, strains): coefficient}: an integrand along one blade."""
+
+    __slots__ = ()
 
     @classmethod
     def field(cls, key: Key, coefficient) -> "FieldPoly":
@@ -129,21 +154,6 @@ class FieldPoly:
     def strain_key(j: int, l: int) -> Key:
         return (0, (), (tuple(sorted((j, l))),))
 
-    def __add__(self, other) -> "FieldPoly":
-        out = defaultdict(int, self.terms)
-        for k, v in other.terms.items():
-            out[k] = out[k] + v
-        return FieldPoly(out)
-
-    def __neg__(self) -> "FieldPoly":
-        return FieldPoly({k: -v for k, v in self.terms.items()})
-
-    def __sub__(self, other) -> "FieldPoly":
-        return self + (-other)
-
-    def scale(self, c) -> "FieldPoly":
-        return FieldPoly({k: c * v for k, v in self.terms.items()})
-
     def __mul__(self, other: "FieldPoly") -> "FieldPoly":
         out = defaultdict(int)
         for (k1, f1, s1), c1 in self.terms.items():
@@ -157,36 +167,14 @@ class FieldPoly:
         return IntegralSum({BladeIntegral.make(k, f, s): c for (k, f, s), c in self.terms.items()})
 
 
-class IntegralSum:
+class IntegralSum(_LinearTerms):
     """sum_I coefficient_I * I over named blade integrals I (``None``: the constant 1)."""
 
-    __slots__ = ("terms",)
-
-    def __init__(self, terms=None):
-        self.terms = {k: v for k, v in (terms or {}).items() if v}
+    __slots__ = ()
 
     @classmethod
     def poly(cls, p) -> "IntegralSum":
         return cls({None: p})
-
-    def __add__(self, other) -> "IntegralSum":
-        out = defaultdict(int, self.terms)
-        for k, v in other.terms.items():
-            out[k] = out[k] + v
-        return IntegralSum(out)
-
-    def __neg__(self) -> "IntegralSum":
-        return IntegralSum({k: -v for k, v in self.terms.items()})
-
-    def __sub__(self, other) -> "IntegralSum":
-        return self + (-other)
-
-    def scale(self, c) -> "IntegralSum":
-        return IntegralSum({k: c * v for k, v in self.terms.items()})
-
-    def map(self, fn) -> "IntegralSum":
-        """Apply a linear map (a derivative, a truncation) to every coefficient."""
-        return IntegralSum({k: fn(v) for k, v in self.terms.items()})
 
     def horner_expr(self, algebra: Algebra, blade=None, rename: dict | None = None) -> sp.Expr:
         """The same value as ``to_expr``, nested by a greedy multivariate Horner scheme.

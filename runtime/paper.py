@@ -383,7 +383,6 @@ def region_vanishing_drag(cfg_no_ab: Config, growth: dict, drags=None) -> dict:
             out[form] = "no unstable range"
             continue
         a, b = rng[0]
-        speeds = np.linspace(a, b, 9)
         model = analysis.model_of(cfg_no_ab.replace(model__form=form).structure)
         last_unstable = None
         for cd in drags:
