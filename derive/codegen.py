@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -116,19 +115,12 @@ def write(emission: Emission, directory: Path, replace: bool = False) -> Path:
     otherwise a directory published meanwhile by another process is kept.
     """
     directory = Path(directory)
-    directory.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
-    try:
+    with keys.staging_directory(directory) as tmp:
         for name, data in emission.files.items():
             (tmp / name).write_bytes(data)
         (tmp / MANIFEST).write_text(json.dumps(emission.manifest(), indent=1, sort_keys=True) + "\n")
         os.chmod(tmp, 0o755)
         return (keys.replace_directory if replace else keys.publish_directory)(tmp, directory)
-    except BaseException:
-        import shutil
-
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 class BuildError(RuntimeError):
@@ -142,9 +134,7 @@ def build(source_dir: Path, out_dir: Path, source_key: str, cc: str = "gcc", fla
     """
     flags = list(DEFAULT_CFLAGS if flags is None else flags)
     out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
+    with keys.staging_directory(out_dir) as tmp:
         lib = tmp / LIBRARY
         cmd = [cc, *flags, "-shared", "-o", str(lib), str(Path(source_dir) / C_SOURCE), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -156,8 +146,3 @@ def build(source_dir: Path, out_dir: Path, source_key: str, cc: str = "gcc", fla
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
         os.chmod(tmp, 0o755)
         return keys.publish_directory(tmp, out_dir)
-    except BaseException:
-        import shutil
-
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise

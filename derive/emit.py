@@ -176,8 +176,16 @@ class Composition:
             self.leaves.append(("blade", own, self.p[N_GLOBAL + N_BLADE * k: N_GLOBAL + N_BLADE * (k + 1)]))
         first_ball = 3 + st.n_modes * len(st.present)
         self.leaves += [("ball", [first_ball + k], ca.MX.zeros(N_BLADE)) for k in range(st.n_balls)]
-        S, G = ca.SX.sym("S", 3, 3), ca.SX.sym("G", 3, 1 + 2 * N)
-        self.hub_solve = ca.Function("hub_solve", [S, G], [_solve(S, G)], ["S", "G"], ["Y"])
+        self._hub_solvers: dict[int, ca.Function] = {}
+
+    def hub_solve(self, S, G):
+        """S^-1 G for the 3 x 3 Schur complement, one SX Function per width of G."""
+        k = G.shape[1]
+        if k not in self._hub_solvers:
+            Ss, Gs = ca.SX.sym("S", 3, 3), ca.SX.sym("G", 3, k)
+            name = "hub_solve" if k == 1 else f"hub_solve_{k}"
+            self._hub_solvers[k] = ca.Function(name, [Ss, Gs], [_solve(Ss, Gs)], ["S", "G"], ["Y"])
+        return self._hub_solvers[k](S, G)
 
     def _call(self, kind, which, q, qd, own, pb, qdd=None):
         idx = HUB + own
@@ -210,28 +218,31 @@ class Composition:
             Jqd[idx, idx] += jqd
         return Jq, Jqd
 
-    def accelerations(self, q, qd, rhs_extra=None):
-        """q_dd = M^-1 F, and with ``rhs_extra`` (N x k) also M^-1 rhs_extra, by Schur."""
+    def eliminate(self, q, qd):
+        """The Schur complement S on the hub block and its right side g, with each leaf's
+        (own indices, X = M_ll^-1 [M_lh, F_l], M_ll^-1, M_hl): computed once per state."""
         S, g = self._call("hub", "blocks", q, qd, [], ca.MX.zeros(N_BLADE))  # the hub's own M_hh, F_h
-        k = 0 if rhs_extra is None else rhs_extra.shape[1]
-        G = g if rhs_extra is None else ca.horzcat(g, rhs_extra[HUB, :])
-        elim = []
+        leaves = []
         for kind, own, pb in self.leaves:
             Sc, gc, X, Minv, Mhl = self.fns[kind]["elim"](*self._call(kind, "blocks", q, qd, own, pb))
-            S = S + Sc  # each leaf's M_hh - M_hl X
-            if rhs_extra is None:
-                G = G + gc
-                elim.append((own, X, None))
-            else:
-                Y = Minv @ rhs_extra[own, :]
-                G = G + ca.horzcat(gc, -Mhl @ Y)
-                elim.append((own, X, Y))
-        A_hub = self.hub_solve(S, G) if k else self.hub_solve(S, ca.horzcat(G, ca.MX.zeros(3, 2 * self.N)))[:, 0]
-        rows = [A_hub]
-        for own, X, Y in elim:
-            sol = ca.horzcat(X[:, 3], Y) if Y is not None else X[:, 3]
-            rows.append(sol - X[:, :3] @ A_hub)
-        return ca.vertcat(*rows)
+            S, g = S + Sc, g + gc  # each leaf's M_hh - M_hl X and F_h - M_hl X[:, 3]
+            leaves.append((own, X, Minv, Mhl))
+        return S, g, leaves
+
+    def accelerations(self, elimination, rhs=None):
+        """q_dd = M^-1 F from ``eliminate``'s result; with ``rhs`` (N x k), M^-1 rhs instead."""
+        S, g, leaves = elimination
+        if rhs is None:
+            a_hub = self.hub_solve(S, g)
+            return ca.vertcat(a_hub, *[X[:, 3] - X[:, :3] @ a_hub for _, X, _, _ in leaves])
+        G = rhs[HUB, :]
+        Ys = []
+        for own, X, Minv, Mhl in leaves:
+            Y = Minv @ rhs[own, :]
+            G = G - Mhl @ Y
+            Ys.append(Y)
+        A_hub = self.hub_solve(S, G)
+        return ca.vertcat(A_hub, *[Y - X[:, :3] @ A_hub for (_, X, _, _), Y in zip(leaves, Ys)])
 
     def energies(self, q, qd):
         tot = [ca.MX(0), ca.MX(0), ca.MX(0)]
@@ -248,10 +259,10 @@ class Composition:
         """(arguments, outputs), each by its registry name."""
         N, x, p, qdd = self.N, self.x, self.p, self.qdd
         q, qd = x[:N], x[N:]
-        a = self.accelerations(q, qd)
+        elim = self.eliminate(q, qd)
+        a = self.accelerations(elim)
         Jq, Jqd = self.residual_jacobian(q, qd, a)
-        sol = self.accelerations(q, qd, -ca.horzcat(Jq, Jqd))  # [a, -M^-1 dE/dx]
-        A = ca.vertcat(ca.horzcat(ca.MX(N, N), ca.MX.eye(N)), sol[:, 1:])
+        A = ca.vertcat(ca.horzcat(ca.MX(N, N), ca.MX.eye(N)), self.accelerations(elim, -ca.horzcat(Jq, Jqd)))
         qq, qqd = ca.MX.sym("q", N), ca.MX.sym("qd", N)
         zero = ca.MX.zeros(N)
         M_s, F_s = self.blocks(qq, zero)  # M does not depend on qd; F_s = F(q, 0)

@@ -88,10 +88,6 @@ def equilibrium_set(cfg: Config, rpm: float, branch: str = "all") -> dict:
     return {"rpm": rpm, "solutions": sols, "absent": absent}
 
 
-def failed(result: dict) -> list[dict]:
-    return [s for s in result["solutions"] if not s["converged"]]
-
-
 # -- modes ----------------------------------------------------------------------------------
 
 

@@ -69,7 +69,7 @@ def _load_model(structure):
 
 def cmd_generate(args) -> int:
     from ..derive.structure import Structure
-    from .loader import LoadReport, ensure_binary, ensure_sources, generated_root
+    from .loader import LoadReport, ensure_binary, ensure_sources
 
     if args.committed:
         if args.config:

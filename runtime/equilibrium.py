@@ -281,9 +281,8 @@ def classify(q, lay: Layout, hub_tol: float = 1e-9) -> str:
     th = _wrap(q[lay.balls])
     if np.hypot(q[0], q[1]) < hub_tol:
         return "balanced"
-    if lay.n_balls == 1 or np.ptp(np.unwrap(np.sort(th))) < 1e-6 or _circ(th[0], th[-1]) < 1e-6:
-        if all(_circ(t, th[0]) < 1e-6 for t in th):
-            return "merged"
+    if all(_circ(t, th[0]) < 1e-6 for t in th):
+        return "merged"
     if lay.n_balls == 2 and abs(_circ(th[0], th[1]) - np.pi) < 1e-6:
         return "opposed"
     return "other"

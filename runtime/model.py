@@ -68,7 +68,6 @@ class CFunction:
             self._res[i] = buf.ctypes.data
             dense = len(idx) == nrow * ncol and np.array_equal(idx, np.arange(nrow * ncol).reshape(nrow, ncol).T.ravel())
             self._outs.append((nrow, ncol, None if dense else idx, buf))
-        self._keep = []
 
     def bind(self, *inputs):
         """A zero-argument callable that runs only the C function on ``inputs`` (for timing)."""

@@ -225,6 +225,7 @@ def write_timeseries(phases: list[Phase], out_dir, fmt: str = "npz"):
     Columns: t (s), bearing_load (N), v_h, w_h (m), twist (rad), one tip deflection per
     blade of the first phase (m; NaN once lost), ball angles (rad, unwrapped).
     """
+    import io
     from pathlib import Path
 
     from ..derive.keys import atomic_write
@@ -251,15 +252,11 @@ def write_timeseries(phases: list[Phase], out_dir, fmt: str = "npz"):
     for j in range(n_balls):
         data[f"phi_b{j + 1}"] = np.unwrap(data[f"phi_b{j + 1}"])
     if fmt == "npz":
-        import io
-
         buf = io.BytesIO()
         np.savez_compressed(buf, **data)
         path = out_dir / "timeseries.npz"
         atomic_write(path, buf.getvalue())
     else:
-        import io
-
         names = list(data)
         buf = io.StringIO()
         np.savetxt(buf, np.column_stack([data[n] for n in names]), delimiter=",", header=",".join(names),
