@@ -243,6 +243,125 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+# -- region II: limit cycles and basins -------------------------------------------------------------
+
+
+def _positive(value: float, name: str, lo: float, hi: float) -> float:
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise UserError(f"{name} must lie in [{lo:g}, {hi:g}], got {value}")
+    return float(value)
+
+
+def _needs_two_balls(cfg, what: str) -> None:
+    if cfg.structure.n_balls == 0:
+        raise UserError(f"{what} needs an autobalancer: set [autobalancer] balls > 0")
+
+
+def cmd_limit_cycle(args) -> int:
+    from . import region2 as r2
+    from .dynamics import ShootingError
+
+    cfg = _config(args.config)
+    _needs_two_balls(cfg, "limit-cycle")
+    settle = _positive(args.settle, "--settle", 0.0, 1e3)
+    run = _positive(args.run, "--run", 0.05, 1e3)
+    lyap = _positive(args.lyapunov, "--lyapunov", 0.01, 1e3)
+    single = args.rpm is not None
+    if single == (args.rpm_from is not None or args.rpm_to is not None):
+        raise UserError("give either --rpm R, or --rpm-from A --rpm-to B --steps N")
+    if single:
+        rpm = _rpm(args.rpm)
+        if rpm == 0:
+            raise UserError("--rpm must be > 0: at rest the balls have no centrifugal force")
+        try:
+            payload = r2.analyse_speed(cfg, rpm, settle, run, lyap)
+        except FloatingPointError as e:
+            raise NumericalFailure(f"limit-cycle: integration failed at {rpm:g} rpm ({e})",
+                                   {"rpm": rpm, "converged": False}) from None
+        payload["converged"] = True
+        text = (f"{rpm:g} rpm: {payload['motion']} ({payload['evidence']}); mean load {payload['mean_bearing_load_N']:.2f} "
+                f"+- {payload['mean_bearing_load_ci_N']:.2f} N, peak {payload['peak_bearing_load_N']:.1f} N, "
+                f"ball rates {', '.join(f'{r:.2f}' for r in payload['ball_rate_rev_s'])} rev/s")
+        if payload["orbit_found"]:
+            text += f"; orbit T = {payload['period_s']:.5g} s, stable {payload['stable']}"
+        _emit(args, payload, text)
+        if "shooting_failure" in payload:
+            raise NumericalFailure("limit-cycle: " + payload["shooting_failure"], {**payload, "converged": False})
+        return 0
+    if args.rpm_from is None or args.rpm_to is None or args.steps is None:
+        raise UserError("a branch needs --rpm-from, --rpm-to and --steps")
+    a, b = _rpm(args.rpm_from, "--rpm-from"), _rpm(args.rpm_to, "--rpm-to")
+    if not 2 <= args.steps <= 10_000:
+        raise UserError("--steps must lie in 2..10000")
+    if min(a, b) <= 0:
+        raise UserError("the speed range must be above 0 rpm")
+    rpms = np.linspace(a, b, args.steps)
+    lo, hi = float(min(a, b)), float(max(a, b))
+    h = r2.find_hopf(cfg, rpms)
+    payload = {"rpm_from": a, "rpm_to": b, "steps": args.steps}
+    if h is None:
+        payload.update({"hopf": None, "branch": [], "end": "no change of stability of the balanced branch in the range"})
+    else:
+        bar = None
+        if not args.json or sys.stderr.isatty():
+            from tqdm import tqdm
+
+            bar = tqdm(desc="orbit branch", file=sys.stderr, unit="orbit")
+        try:
+            br = r2.continue_from_hopf(cfg, h, lo, progress=(lambda s: bar.update()) if bar else None)
+        finally:
+            if bar:
+                bar.close()
+        payload.update({"hopf": {"rpm": h.rpm, "eigenvalue": [h.eigenvalue.real, h.eigenvalue.imag],
+                                 "period_s": h.period},
+                        "branch": [dict(s.as_dict(), swing_parameter_deg=amp) for s, amp in zip(br.points, br.amplitudes_deg)],
+                        "end": br.end})
+    if args.motion:
+        payload["points"] = r2.analyse_speeds(cfg, rpms, settle, run, lyap, args.executor, args.scheduler)
+    payload["converged"] = True
+    lines = [f"Hopf point of the balanced branch: {h.rpm:.2f} rpm, period {h.period:.5g} s" if h else payload["end"]]
+    for s in payload["branch"]:
+        lines.append(f"  {s['rpm']:9.2f} rpm  T {s['period_s']:.5g} s  swing {s['ball_amplitude_deg'][0]:6.2f} deg  "
+                     f"peak {s['peak_bearing_load_N']:7.2f} N  |mu|max {s['max_multiplier_modulus']:.5f}  "
+                     f"{'stable' if s['stable'] else 'unstable'}")
+    if h:
+        lines.append("branch end: " + payload["end"])
+    for p in payload.get("points", []):
+        lines.append(f"  {p['rpm']:9.1f} rpm  {p['motion']:15s} mean load {p['mean_bearing_load_N']:.2f} N")
+    _emit(args, payload, "\n".join(lines))
+    return 0
+
+
+def cmd_basins(args) -> int:
+    from . import region2 as r2
+
+    cfg = _config(args.config)
+    if cfg.structure.n_balls != 2:
+        raise UserError("basins needs exactly two balls ([autobalancer] balls = 2): the map is over their angles")
+    rpm = _rpm(args.rpm)
+    if rpm == 0:
+        raise UserError("--rpm must be > 0: at rest the balls have no centrifugal force")
+    if not 1 <= args.grid <= 200:
+        raise UserError("--grid must lie in 1..200")
+    settle = _positive(args.settle, "--settle", 0.01, 1e3)
+    window = _positive(args.window, "--window", 0.01, 1e3)
+    out = _writable_dir(Path(args.plot).parent, "--plot") if args.plot else None
+    result = r2.basins(cfg, rpm, args.grid, settle, window, args.executor, args.scheduler,
+                       progress=not args.json or sys.stderr.isatty())
+    if args.plot:
+        from .figures import basin_map
+
+        result["plot"] = str(basin_map(result, Path(args.plot)))
+    failed = sum(row.count("integration failed") for row in result["labels"])
+    result["converged"] = failed == 0
+    text = "\n".join([f"{rpm:g} rpm, {args.grid} x {args.grid} starts:"] +
+                     [f"  {k:20s} {v * 100:6.2f} %" for k, v in result["shares"].items()])
+    _emit(args, result, text)
+    if failed:
+        raise NumericalFailure(f"basins: {failed} of {args.grid ** 2} runs failed to integrate at {rpm:g} rpm", None)
+    return 0
+
+
 # -- paper ----------------------------------------------------------------------------------------
 
 
@@ -308,6 +427,33 @@ def add_commands(sub) -> None:
     pp.add_argument("--fine", action="store_true", help="publication grids (slower)")
     pp.add_argument("--executor", choices=("serial", "process", "dask"), default="process")
     pp.set_defaults(func=cmd_paper)
+
+    lc = sub.add_parser("limit-cycle", help="region II: long-time motion, periodic orbits, Floquet multipliers")
+    lc.add_argument("--config")
+    lc.add_argument("--rpm", help="one speed: classify the motion and shoot an orbit where it is periodic")
+    lc.add_argument("--rpm-from", help="a speed range: continue the orbit branch from the Hopf point in it")
+    lc.add_argument("--rpm-to")
+    lc.add_argument("--steps", type=int)
+    lc.add_argument("--motion", action="store_true", help="with a range: also classify the motion at every step")
+    lc.add_argument("--settle", type=float, default=3.0, help="s simulated before recording (default 3)")
+    lc.add_argument("--run", type=float, default=4.0, help="s recorded for the statistics (default 4)")
+    lc.add_argument("--lyapunov", type=float, default=2.0, help="s for the largest Lyapunov exponent (default 2)")
+    lc.add_argument("--executor", choices=("serial", "process", "dask"), default="process")
+    lc.add_argument("--scheduler", help="dask.distributed scheduler address (with --executor dask)")
+    lc.add_argument("--json", action="store_true")
+    lc.set_defaults(func=cmd_limit_cycle)
+
+    bs = sub.add_parser("basins", help="basins of attraction over the two initial ball angles")
+    bs.add_argument("--config")
+    bs.add_argument("--rpm", required=True)
+    bs.add_argument("--grid", type=int, default=24)
+    bs.add_argument("--settle", type=float, default=3.0, help="s simulated before labelling (default 3)")
+    bs.add_argument("--window", type=float, default=1.0, help="s over which the settled motion is labelled (default 1)")
+    bs.add_argument("--plot", help="write the basin map to this PNG")
+    bs.add_argument("--executor", choices=("serial", "process", "dask"), default="process")
+    bs.add_argument("--scheduler", help="dask.distributed scheduler address (with --executor dask)")
+    bs.add_argument("--json", action="store_true")
+    bs.set_defaults(func=cmd_basins)
 
     d = sub.add_parser("min-damping", help="minimum ball damping c_b* for stable balancing (Eq. 40)")
     d.add_argument("--config")

@@ -270,3 +270,75 @@ def growth_study(rpm, curves: dict, path) -> Path:
     ax.set_title("Regions I: stability without AB, one blade missing")
     ax.legend(fontsize=7)
     return _save(fig, path)
+
+
+# -- region II (beyond the paper) ---------------------------------------------------------------------
+
+BASIN_COLORS = {"balanced": "tab:green", "merged": "tab:red", "opposed": "tab:purple", "circulating": "tab:orange",
+                "oscillating": "tab:blue", "unsettled": "tab:gray", "integration failed": "k"}
+
+
+def basin_map(result: dict, path) -> Path:
+    """Labels of ``region2.basins`` over (theta1, theta2), one colour per attractor."""
+    names = sorted(result["shares"])
+    code = {n: i for i, n in enumerate(names)}
+    grid = np.array([[code[v] for v in row] for row in result["labels"]], float)
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    cmap = ListedColormap([BASIN_COLORS.get(n, "tab:gray") for n in names])
+    fig, ax = plt.subplots(figsize=(5.2, 4.8))
+    step = 360.0 / result["grid"]
+    ax.imshow(grid.T, origin="lower", extent=(-step / 2, 360 - step / 2, -step / 2, 360 - step / 2), cmap=cmap,
+              vmin=-0.5, vmax=len(names) - 0.5, interpolation="nearest")
+    ax.set_xlabel("initial angle of ball 1 (deg, relative to the rotor)")
+    ax.set_ylabel("initial angle of ball 2 (deg)")
+    ax.set_title(f"Basins of attraction at {result['rpm']:g} rpm ({result['grid']} x {result['grid']} starts)")
+    ax.grid(False)
+    ax.legend(handles=[Patch(color=BASIN_COLORS.get(n, "tab:gray"), label=f"{n} ({result['shares'][n] * 100:.0f}%)")
+                       for n in names], loc="upper right", fontsize=7)
+    return _save(fig, path)
+
+
+def orbit_branch(table_ab: dict, branch: list[dict], hopf_rpm: float | None, motions: list[dict], path) -> Path:
+    """The periodic-orbit branch and the long-run means over the fixed-point branches (Figs. 8-10)."""
+    fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    ax = axes[0]
+    _plot_branches(ax, table_ab, "load", ylog=True, transform=lambda v: np.maximum(v, 1e-6))
+    if branch:
+        r = [b["rpm"] for b in branch]
+        st = np.array([b["stable"] for b in branch])
+        pk = np.array([b["peak_bearing_load_N"] for b in branch])
+        ax.plot(r, np.where(st, pk, np.nan), "-", color="tab:cyan", lw=2, label="periodic orbit, peak load (stable)")
+        ax.plot(r, np.where(~st, pk, np.nan), ":", color="tab:cyan", lw=2, label="periodic orbit, peak load (unstable)")
+    if motions:
+        r = [m["rpm"] for m in motions]
+        ax.errorbar(r, [m["mean_bearing_load_N"] for m in motions], yerr=[m["mean_bearing_load_ci_N"] for m in motions],
+                    fmt="o", color="tab:orange", ms=4, label="long run: time-averaged load")
+        ax.plot(r, [m["peak_bearing_load_N"] for m in motions], "v", color="tab:orange", ms=4, label="long run: peak load")
+    if hopf_rpm:
+        ax.axvline(hopf_rpm, color="k", ls="--", lw=0.8, label=f"Hopf point {hopf_rpm:.0f} rpm")
+    ax.set_ylabel("bearing load (N), floor 1e-6")
+    ax.set_title("Region II: fixed points, the orbit born at the Hopf point, and the long-run motion")
+    ax.legend(loc="lower left", fontsize=7, ncol=2)
+    ax = axes[1]
+    if motions:
+        kinds = sorted(set(m["motion"] for m in motions))
+        for j in range(len(motions[0]["ball_rate_rev_s"])):
+            ax.plot([m["rpm"] for m in motions], [m["ball_rate_rev_s"][j] for m in motions], "o-", ms=3,
+                    label=f"ball {j + 1}: mean rate relative to the rotor")
+        for m in motions:
+            ax.annotate(m["motion"][:5], (m["rpm"], m["ball_rate_rev_s"][0]), fontsize=6, xytext=(2, 4),
+                        textcoords="offset points")
+        ax.set_title("kinds: " + ", ".join(kinds), fontsize=8)
+    if branch:
+        ax2 = ax.twinx()
+        ax2.plot([b["rpm"] for b in branch], [b["ball_amplitude_deg"][0] for b in branch], "-", color="tab:cyan",
+                 label="orbit: ball 1 swing (deg)")
+        ax2.set_ylabel("orbit swing of ball 1 (deg)")
+        ax2.grid(False)
+        ax2.legend(loc="lower right", fontsize=7)
+    ax.set_xlabel("rotation speed (rpm)")
+    ax.set_ylabel("ball rate relative to the rotor (rev/s)")
+    ax.legend(loc="lower left", fontsize=7)
+    return _save(fig, path)

@@ -1,0 +1,501 @@
+"""Long-time dynamics of an autonomous system x' = f(x): periodic orbits, Floquet
+multipliers, Lyapunov exponents and the classification of the motion.
+
+Generic on purpose: a ``VectorField`` is f, its Jacobian and the indices of the
+components that are angles (defined modulo 2 pi), so the same code runs on the rotor
+(compiled ``rhs`` / ``rhs_jacobian``, see ``region2``) and on the test systems whose
+answers are known (van der Pol, Lorenz).
+
+- ``flow`` integrates x and, optionally, tangent vectors V (V' = J(x) V, the
+  variational equations) with LSODA; the iteration matrix of the augmented system is
+  block diagonal, passed to LSODA as a banded Jacobian, so the cost grows linearly
+  with the number of tangent vectors.
+- ``shoot`` solves for a periodic orbit by (multiple) shooting: unknowns the segment
+  start points and the period T, a phase condition, Newton with a backtracking line
+  search on the scaled residual.  The monodromy matrix is the product of the segments'
+  state-transition matrices from the variational equations, never finite differences
+  of trajectories.  Angles may advance by whole turns over a period ("winding").
+- ``lyapunov`` estimates the largest Lyapunov exponent (Benettin: one tangent vector,
+  renormalised at fixed intervals; the exponent is the regression slope of the
+  accumulated log-growth, which removes the bounded transient).
+- ``classify`` names the motion of a trajectory from its Poincare section and the
+  exponent: "fixed point", "periodic", "quasi-periodic" or "chaotic".
+
+Units are the system's own; the rotor uses SI (s, m, rad).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from scipy.integrate import odeint
+
+TWO_PI = 2.0 * math.pi
+
+
+class ShootingError(RuntimeError):
+    """Shooting did not converge; ``residual`` is the last scaled residual."""
+
+    def __init__(self, message: str, residual: float):
+        super().__init__(message)
+        self.residual = residual
+
+
+@dataclass(frozen=True)
+class VectorField:
+    """x' = f(x) with Jacobian ``jac`` (n x n); ``angles`` index components taken modulo 2 pi.
+
+    ``scale`` (n,) is the characteristic magnitude of each component: absolute
+    tolerances, the norms of residuals and tangent vectors are taken in x / scale.
+    """
+
+    f: Callable[[np.ndarray], np.ndarray]
+    jac: Callable[[np.ndarray], np.ndarray]
+    n: int
+    angles: tuple[int, ...] = ()
+    scale: np.ndarray | None = None
+
+    @property
+    def scales(self) -> np.ndarray:
+        return np.ones(self.n) if self.scale is None else np.asarray(self.scale, float)
+
+
+def _banded(J: np.ndarray, blocks: int) -> np.ndarray:
+    """LSODA's banded storage (ml = mu = n - 1) of block-diagonal blocks of J."""
+    n = J.shape[0]
+    ab = np.zeros((2 * n - 1, n * blocks))
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    for b in range(blocks):
+        ab[n - 1 + i - j, b * n + j] = J
+    return ab
+
+
+def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None):
+    """Integrate over the grid ``t`` (t[0] is the start).
+
+    Returns (x (len(t), n), V (n, k) at t[-1] or None).  ``tangents`` (n, k) are the
+    initial tangent vectors, each of the state's magnitudes (``diag(scale)`` gives the
+    state-transition matrix times diag(scale)).
+    """
+    x0 = np.asarray(x0, float)
+    n = vf.n
+    sc = vf.scales
+    atol = rtol * sc if atol is None else atol
+    if tangents is None:
+        xs, info = odeint(lambda x, _t: vf.f(x), x0, t, Dfun=lambda x, _t: vf.jac(x), rtol=rtol, atol=atol,
+                          full_output=True, mxstep=10_000_000)
+        _check(info, xs)
+        return xs, None
+    V0 = np.asarray(tangents, float).reshape(n, -1)
+    k = V0.shape[1]
+    cache = {}
+
+    def jac_at(x):
+        key = x.tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = vf.jac(x)
+        return cache[key]
+
+    def rhs(y, _t):
+        x = y[:n]
+        J = jac_at(x)
+        return np.concatenate([vf.f(x), (J @ y[n:].reshape(k, n).T).T.ravel()])
+
+    # tangent columns follow the state, one after another; each is expected in the
+    # state's own magnitudes (pass tangents scaled accordingly), so it shares its atol
+    atol_aug = np.concatenate([atol, np.tile(atol, k)]) if np.ndim(atol) else atol
+    y0 = np.concatenate([x0, V0.T.ravel()])
+    ys, info = odeint(rhs, y0, t, Dfun=lambda y, _t: _banded(jac_at(y[:n]), k + 1), ml=n - 1, mu=n - 1,
+                      rtol=rtol, atol=atol_aug, full_output=True, mxstep=10_000_000)
+    _check(info, ys)
+    return ys[:, :n], ys[-1, n:].reshape(k, n).T
+
+
+def _check(info, ys):
+    if info.get("message", "") != "Integration successful." or not np.all(np.isfinite(ys)):
+        raise FloatingPointError(f"integration failed: {info.get('message', 'non-finite state')}")
+
+
+# -- periodic orbits -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PeriodicOrbit:
+    """A converged periodic orbit: x(T) = x(0) + 2 pi ``winding`` on the angle components.
+
+    ``points`` (segments, n) are the multiple-shooting nodes (the first is x(0));
+    ``multipliers`` the Floquet multipliers (eigenvalues of ``monodromy``), sorted by
+    decreasing modulus; ``trivial_error`` = min |mu - 1|, the check of the trivial one.
+    """
+
+    x0: np.ndarray
+    period: float
+    winding: tuple[int, ...]
+    points: np.ndarray
+    monodromy: np.ndarray
+    multipliers: np.ndarray
+    residual: float
+    iterations: int
+    segments: int
+
+    @property
+    def trivial_error(self) -> float:
+        return float(np.min(np.abs(self.multipliers - 1.0)))
+
+    @property
+    def nontrivial(self) -> np.ndarray:
+        """The multipliers without the trivial one."""
+        k = int(np.argmin(np.abs(self.multipliers - 1.0)))
+        return np.delete(self.multipliers, k)
+
+    def stable(self, tol: float = 1e-6) -> bool:
+        return bool(np.all(np.abs(self.nontrivial) < 1.0 - tol))
+
+
+def _shift(vf: VectorField, winding) -> np.ndarray:
+    s = np.zeros(vf.n)
+    for i, w in zip(vf.angles, winding):
+        s[i] = TWO_PI * w
+    return s
+
+
+def winding_of(vf: VectorField, x_start, x_end) -> tuple[int, ...]:
+    """Whole turns each angle made between two states."""
+    return tuple(int(round((x_end[i] - x_start[i]) / TWO_PI)) for i in vf.angles)
+
+
+def shoot(vf: VectorField, x0, period: float, winding=None, segments: int = 1, tol: float = 1e-9,
+          max_iter: int = 30, rtol: float = 1e-10, nodes=None, log=None) -> PeriodicOrbit:
+    """Newton on the (multiple-)shooting residual from the guess (x0, period).
+
+    Unknowns: ``segments`` start points and T.  Equations: each segment's end equals the
+    next start (the last: x(0) + 2 pi winding), and the phase condition
+    f(x0_guess) . (x_0 - x0_guess) = 0 (a section through the guess, across the flow).
+    ``tol`` bounds the residual in x / scale.  ``nodes`` (segments, n) overrides the
+    start points; by default they come from integrating the guess.
+    ``log(iteration, residual, step, period)`` is called after each Newton step.
+    Raises ``ShootingError`` if Newton does not converge.
+    """
+    n, m = vf.n, int(segments)
+    sc = vf.scales
+    winding = tuple(winding) if winding is not None else (0,) * len(vf.angles)
+    shift = _shift(vf, winding)
+    x0 = np.asarray(x0, float)
+    if nodes is None:
+        nodes = flow(vf, x0, np.linspace(0.0, period, m + 1), rtol=rtol)[0][:m] if m > 1 else x0[None, :]
+    X = np.array(nodes, float).reshape(m, n)
+    T = float(period)
+    anchor = x0.copy()
+    normal = vf.f(anchor) / sc  # the phase condition in scaled coordinates
+
+    def evaluate(X, T, with_jacobian):
+        ends, Ms = [], []
+        for i in range(m):
+            if with_jacobian:
+                xs, V = flow(vf, X[i], np.array([0.0, T / m]), np.diag(sc), rtol=rtol)
+                Ms.append(V / sc[None, :])  # the state-transition matrix
+            else:
+                xs = flow(vf, X[i], np.array([0.0, T / m]), rtol=rtol)[0]
+            ends.append(xs[-1])
+        nxt = np.vstack([X[1:], X[:1] + shift])
+        r = np.concatenate([((np.array(ends) - nxt) / sc).ravel(), [normal @ ((X[0] - anchor) / sc)]])
+        return r, np.array(ends), Ms
+
+    r, ends, Ms = evaluate(X, T, True)
+    it = 0
+    while True:
+        res = float(np.max(np.abs(r)))
+        if res < tol:
+            break
+        if it >= max_iter:
+            raise ShootingError(f"shooting did not converge in {max_iter} iterations (scaled residual {res:.3g})", res)
+        it += 1
+        # Jacobian in scaled unknowns (X / sc, T)
+        N = m * n + 1
+        A = np.zeros((N, N))
+        for i in range(m):
+            rows = slice(i * n, (i + 1) * n)
+            A[rows, i * n:(i + 1) * n] = Ms[i] * sc[None, :] / sc[:, None]  # D^-1 M D
+            j = (i + 1) % m
+            A[rows, j * n:(j + 1) * n] -= np.eye(n)
+            A[rows, -1] = vf.f(ends[i]) / sc / m
+        A[-1, :n] = normal
+        try:
+            d = np.linalg.solve(A, -r)
+        except np.linalg.LinAlgError:
+            d = np.linalg.lstsq(A, -r, rcond=None)[0]
+        step = 1.0
+        while True:
+            Xn = X + step * d[:-1].reshape(m, n) * sc[None, :]
+            Tn = T + step * d[-1]
+            try:
+                if Tn <= 0:
+                    raise FloatingPointError
+                with np.errstate(all="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # a trial step may leave the flow's domain
+                    rn, ends_n, _ = evaluate(Xn, Tn, False)
+                if np.max(np.abs(rn)) < (1 - 1e-4 * step) * res or step < 1 / 64:
+                    break
+            except FloatingPointError:
+                if step < 1 / 64:
+                    raise ShootingError(f"shooting left the region where the flow is defined (scaled residual {res:.3g})", res)
+            step /= 2
+        X, T = Xn, Tn
+        r, ends, Ms = evaluate(X, T, True)
+        if log is not None:
+            log(it, float(np.max(np.abs(r))), step, T)
+    M = np.eye(n)
+    for Mi in Ms:
+        M = Mi @ M
+    mu = np.linalg.eigvals(M)
+    mu = mu[np.argsort(-np.abs(mu))]
+    return PeriodicOrbit(X[0].copy(), T, winding, X.copy(), M, mu, res, it, m)
+
+
+@dataclass(frozen=True)
+class OrbitPoint:
+    """A periodic orbit of a family x' = f(x; mu) found with mu as an unknown."""
+
+    orbit: PeriodicOrbit
+    mu: float
+
+
+def shoot_in_parameter(family: Callable[[float], VectorField], x0, period: float, mu: float, pinned: dict,
+                       tol: float = 1e-9, max_iter: int = 20, rtol: float = 1e-10, d_mu: float | None = None,
+                       log=None) -> OrbitPoint:
+    """Newton for (x0, T, mu) with x(T) = x0 and two components pinned: x0[i] = value(mu).
+
+    ``pinned`` maps two indices to functions of mu (one is the phase condition, e.g. a
+    rate = 0, the other sets the amplitude, e.g. an angle = its equilibrium value + a).
+    Used to start a branch at a Hopf point, where the amplitude, not the parameter, is
+    the good coordinate: a fold in mu is then a regular point.  The monodromy comes from
+    the variational equations; only d x(T) / d mu (one direction) is a central difference.
+    """
+    vf0 = family(mu)
+    n = vf0.n
+    sc = vf0.scales
+    idx = list(pinned)
+    if len(idx) != 2:
+        raise ValueError("pin exactly two components (phase and amplitude)")
+    x = np.asarray(x0, float).copy()
+    T, mu = float(period), float(mu)
+    h = d_mu if d_mu is not None else 1e-6 * max(1.0, abs(mu))
+
+    def residual(x, T, mu, with_jacobian):
+        vf = family(mu)
+        if with_jacobian:
+            xs, V = flow(vf, x, np.array([0.0, T]), np.diag(sc), rtol=rtol)
+            M = V / sc[None, :]
+        else:
+            xs, M = flow(vf, x, np.array([0.0, T]), rtol=rtol)[0], None
+        r = np.concatenate([(xs[-1] - x) / sc, [(x[i] - pinned[i](mu)) / sc[i] for i in idx]])
+        return r, xs[-1], M, vf
+
+    r, end, M, vf = residual(x, T, mu, True)
+    it = 0
+    while True:
+        res = float(np.max(np.abs(r)))
+        if res < tol:
+            break
+        if it >= max_iter:
+            raise ShootingError(f"shooting did not converge in {max_iter} iterations (scaled residual {res:.3g})", res)
+        it += 1
+        A = np.zeros((n + 2, n + 2))
+        A[:n, :n] = M * sc[None, :] / sc[:, None] - np.eye(n)
+        A[:n, n] = vf.f(end) / sc
+        ep = flow(family(mu + h), x, np.array([0.0, T]), rtol=rtol)[0][-1]
+        em = flow(family(mu - h), x, np.array([0.0, T]), rtol=rtol)[0][-1]
+        A[:n, n + 1] = (ep - em) / (2 * h) / sc
+        for k, i in enumerate(idx):
+            A[n + k, i] = 1.0
+            A[n + k, n + 1] = -(pinned[i](mu + h) - pinned[i](mu - h)) / (2 * h) / sc[i]
+        d = np.linalg.lstsq(A, -r, rcond=None)[0]
+        step = 1.0
+        while True:
+            xn, Tn, mun = x + step * d[:n] * sc, T + step * d[n], mu + step * d[n + 1]
+            try:
+                if Tn <= 0:
+                    raise FloatingPointError
+                with np.errstate(all="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    rn = residual(xn, Tn, mun, False)[0]
+                if np.max(np.abs(rn)) < (1 - 1e-4 * step) * res or step < 1 / 64:
+                    break
+            except FloatingPointError:
+                if step < 1 / 64:
+                    raise ShootingError(f"shooting left the region where the flow is defined (scaled residual {res:.3g})", res)
+            step /= 2
+        x, T, mu = xn, Tn, mun
+        r, end, M, vf = residual(x, T, mu, True)
+        if log is not None:
+            log(it, float(np.max(np.abs(r))), step, T, mu)
+    mult = np.linalg.eigvals(M)
+    mult = mult[np.argsort(-np.abs(mult))]
+    orbit = PeriodicOrbit(x.copy(), T, (0,) * len(vf.angles), x[None, :].copy(), M, mult, res, it, 1)
+    return OrbitPoint(orbit, mu)
+
+
+def orbit_samples(vf: VectorField, orbit: PeriodicOrbit, points: int = 400, rtol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
+    """(t, x) along one period of ``orbit`` from its segment nodes (no drift across segments)."""
+    m = orbit.segments
+    per = max(2, points // m)
+    ts, xs = [], []
+    for i in range(m):
+        tt = np.linspace(0.0, orbit.period / m, per + 1)
+        x = flow(vf, orbit.points[i], tt, rtol=rtol)[0]
+        ts.append(tt[:-1] + i * orbit.period / m)
+        xs.append(x[:-1])
+    return np.concatenate(ts), np.vstack(xs)
+
+
+# -- Lyapunov exponent --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Lyapunov:
+    """Largest Lyapunov exponent (1/time unit), its regression standard error, and the
+    accumulated log-growth ``log_growth`` at the times ``t`` (for plots and checks)."""
+
+    exponent: float
+    stderr: float
+    t: np.ndarray
+    log_growth: np.ndarray
+    x_end: np.ndarray
+
+
+def lyapunov(vf: VectorField, x0, duration: float, interval: float, rtol: float = 1e-8, seed: int = 0) -> Lyapunov:
+    """Benettin's method over ``duration`` with renormalisation every ``interval``.
+
+    The tangent vector starts random (fixed ``seed``: reproducible) in scaled coordinates.
+    The exponent is the least-squares slope of the log-growth over the second half.
+    """
+    sc = vf.scales
+    rng = np.random.default_rng(seed)
+    v = rng.standard_normal(vf.n)
+    v /= np.linalg.norm(v)
+    x = np.asarray(x0, float)
+    steps = max(4, int(math.ceil(duration / interval)))
+    ts, growth, acc = [0.0], [0.0], 0.0
+    for k in range(steps):
+        xs, V = flow(vf, x, np.array([0.0, interval]), (v * sc)[:, None], rtol=rtol)
+        x, w = xs[-1], V[:, 0] / sc
+        g = float(np.linalg.norm(w))
+        if not np.isfinite(g) or g == 0.0:
+            raise FloatingPointError("tangent vector vanished or overflowed")
+        acc += math.log(g)
+        v = w / g
+        ts.append((k + 1) * interval)
+        growth.append(acc)
+    t, y = np.array(ts), np.array(growth)
+    half = t >= t[-1] / 2
+    A = np.column_stack([t[half], np.ones(half.sum())])
+    coef, res, *_ = np.linalg.lstsq(A, y[half], rcond=None)
+    dof = max(1, half.sum() - 2)
+    sigma2 = float(np.sum((y[half] - A @ coef) ** 2)) / dof
+    se = math.sqrt(sigma2 / max(np.sum((t[half] - t[half].mean()) ** 2), 1e-300))
+    return Lyapunov(float(coef[0]), se, t, y, x)
+
+
+# -- Poincare section and classification ---------------------------------------------------------------
+
+
+def section(t, x, index: int, value: float = 0.0, direction: int = 0, angle: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Crossings of x[:, index] through ``value`` (modulo 2 pi if ``angle``), linearly interpolated.
+
+    ``direction`` +1 / -1 keeps only increasing / decreasing crossings (0: both).
+    Returns (times, states).
+    """
+    s = x[:, index] - value
+    if angle:
+        s = np.floor(s / TWO_PI)  # the turn counter changes at each crossing
+        k = np.flatnonzero(np.diff(s) != 0)
+        crossing_value = np.maximum(s[k], s[k + 1]) * TWO_PI + value
+        frac = (crossing_value - x[k, index]) / (x[k + 1, index] - x[k, index])
+        sign = np.sign(s[k + 1] - s[k])
+    else:
+        k = np.flatnonzero(np.sign(s[:-1]) * np.sign(s[1:]) < 0)
+        frac = -s[k] / (s[k + 1] - s[k])
+        sign = np.sign(s[k + 1] - s[k])
+    if direction:
+        keep = sign == direction
+        k, frac = k[keep], frac[keep]
+    tc = t[k] + frac * (t[k + 1] - t[k])
+    xc = x[k] + frac[:, None] * (x[k + 1] - x[k])
+    return tc, xc
+
+
+def distinct_points(points: np.ndarray, tol: float) -> int:
+    """How many clusters of diameter ~tol the points form (greedy, in the given order)."""
+    centres: list[np.ndarray] = []
+    for p in points:
+        if not any(np.max(np.abs(p - c)) < tol for c in centres):
+            centres.append(p)
+    return len(centres)
+
+
+@dataclass(frozen=True)
+class Motion:
+    """The kind of motion and its evidence.
+
+    ``kind``: "fixed point", "periodic", "quasi-periodic" or "chaotic".
+    ``section_points`` (k, n) are the Poincare points used; ``distinct`` how many
+    different points they form at the tolerance; ``return_time`` the mean time between
+    crossings; ``lyapunov`` the largest exponent (None for a fixed point).
+    """
+
+    kind: str
+    distinct: int
+    section_points: np.ndarray
+    return_time: float
+    lyapunov: Lyapunov | None
+    speed: float
+    reason: str = field(default="")
+
+
+#: thresholds of ``classify`` (dimensionless)
+FIXED_POINT_SPEED = 1e-7     # max |f(x) / scale| over the last part: at rest
+CHAOS_EXPONENT = 0.01        # lambda x return time above this (and 3 standard errors): chaotic
+SECTION_TOL = 1e-4           # Poincare points closer than this (in x / scale) are the same point
+MAX_PERIODIC_POINTS = 16     # a periodic orbit meets the section at most this often per period
+
+
+def classify(vf: VectorField, t, x, section_index: int, section_value: float = 0.0, angle: bool = False,
+             lyap: Lyapunov | None = None, direction: int = 0) -> Motion:
+    """Classify the settled trajectory (t, x) (transient already discarded).
+
+    A fixed point if the state is at rest at the end; otherwise from the Poincare points on
+    ``section_index``: finitely many distinct points (at most MAX_PERIODIC_POINTS) is
+    periodic; else chaotic when the largest Lyapunov exponent ``lyap`` is clearly positive
+    (lambda T_return > CHAOS_EXPONENT and > 3 standard errors), quasi-periodic otherwise.
+    """
+    sc = vf.scales
+    tail = x[len(x) * 3 // 4:]
+    speed = float(max(np.max(np.abs(vf.f(xi) / sc)) for xi in tail[:: max(1, len(tail) // 20)]))
+    tc, xc = section(t, x, section_index, section_value, direction, angle)
+    red = xc / sc
+    if angle:
+        red = red.copy()
+        for i in vf.angles:
+            red[:, i] = np.mod(xc[:, i], TWO_PI) / sc[i]
+    ret = float(np.mean(np.diff(tc))) if len(tc) > 1 else math.inf
+    if speed < FIXED_POINT_SPEED or len(tc) < 3:
+        kind = "fixed point" if speed < FIXED_POINT_SPEED else "periodic" if len(tc) >= 2 else "fixed point"
+        reason = f"state speed {speed:.2g} (scaled), {len(tc)} section crossings"
+        if kind == "fixed point" and speed >= FIXED_POINT_SPEED:
+            reason += "; not at rest: run longer"
+        return Motion(kind, min(len(tc), 1), red, ret, None, speed, reason)
+    distinct = distinct_points(red[len(red) // 2:], SECTION_TOL)
+    if distinct <= MAX_PERIODIC_POINTS and len(red) // 2 >= 2 * distinct:
+        return Motion("periodic", distinct, red, ret, lyap, speed, f"{distinct} distinct section points")
+    if lyap is None:
+        return Motion("quasi-periodic", distinct, red, ret, None, speed,
+                      f"{distinct} distinct section points; no Lyapunov exponent computed")
+    lam = lyap.exponent * ret
+    chaotic = lam > CHAOS_EXPONENT and lyap.exponent > 3 * lyap.stderr
+    why = f"{distinct} distinct section points; lambda = {lyap.exponent:.3g} +- {lyap.stderr:.2g} (lambda T_return = {lam:.3g})"
+    return Motion("chaotic" if chaotic else "quasi-periodic", distinct, red, ret, lyap, speed, why)

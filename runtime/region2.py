@@ -1,0 +1,517 @@
+"""Region II: what the balls do where no fixed point is stable (beyond the paper).
+
+Built on ``dynamics`` with the compiled model: f = ``rhs``, its Jacobian =
+``rhs_jacobian`` (so the variational equations are compiled too), the ball angles as
+the angle components, and the integrator's state scales.  State order is the model's
+(q then q_dot, ``RuntimeModel.coordinates``); ball angles are relative to the rotor (rad).
+
+- ``long_run``: settle, then run; the motion's kind (``dynamics.classify`` on a
+  Poincare section at each relative revolution of ball 1, with the largest Lyapunov
+  exponent), the time-averaged bearing load with a 95% confidence interval from block
+  means, the peak load, each ball's mean rate relative to the rotor and the tip ranges.
+- ``hopf``: the speed where the balanced equilibrium changes stability, and its critical
+  eigenvalue.
+- ``orbit_at``: a periodic orbit by shooting, from a settled simulation or from the
+  Hopf eigenvector; ``continue_orbit`` follows it in speed with step control.
+- ``basins``: a grid of initial ball angles, each run until it settles and labelled by
+  the attractor it reaches; the points run through ``executor.run_pieces``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import brentq
+
+from . import dynamics as dyn
+from . import equilibrium as eqm
+from .analysis import model_of
+from .config import Config
+from .simulate import grid_step, state_scale
+from .studies import window_mean
+
+#: defaults (s) of a long run at one speed
+SETTLE_S = 3.0
+RUN_S = 4.0
+LYAPUNOV_S = 2.0
+RTOL = 1e-8
+#: shooting on the rotor: integrator tolerance, and the converged residual (x / scale: 1e-7 rad
+#: of ball angle, 1e-10 m of hub deflection), a decade above the integration noise
+ORBIT_RTOL = 1e-9
+ORBIT_TOL = 1e-7
+
+
+@dataclass(frozen=True)
+class Rotor:
+    """The rotor at one speed as a ``dynamics.VectorField`` plus what maps its state to outputs."""
+
+    cfg: Config
+    rpm: float
+    model: object
+    p: np.ndarray
+    field: dyn.VectorField
+
+    @classmethod
+    def of(cls, cfg: Config, rpm: float) -> "Rotor":
+        if cfg.structure.n_balls == 0:
+            raise ValueError("region II needs an autobalancer ([autobalancer] balls > 0)")
+        model = model_of(cfg.structure)
+        p = cfg.parameters(rpm, cfg.structure.present)
+        balls = tuple(i for i, c in enumerate(model.coordinates) if c.startswith("phi_b"))
+        vf = dyn.VectorField(lambda x: model.rhs(x, p), lambda x: model.rhs_jacobian(x, p), model.n_state, balls,
+                             state_scale(model.coordinates))
+        return cls(cfg, rpm, model, p, vf)
+
+    @property
+    def balls(self) -> list[int]:
+        return list(self.field.angles)
+
+    def loads(self, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(bearing load (k,) N, tip deflections (k, blades) m) along states xs (k, 2N)."""
+        out = [self.model.outputs(x, self.p) for x in xs]
+        return np.array([o[0] for o in out], float), np.array([np.atleast_1d(o[1]) for o in out], float)
+
+    def grid(self, duration: float, points_per_rev: int = 20) -> np.ndarray:
+        dt = grid_step(self.rpm, points_per_rev)
+        return np.linspace(0.0, duration, max(2, int(math.ceil(duration / dt)) + 1))
+
+    def equilibrium(self, branch: str = "balanced") -> eqm.Equilibrium | None:
+        sols = [e for e in eqm.equilibria(self.model, self.p, branch) if e.q is not None and e.converged]
+        return sols[0] if sols else None
+
+
+def start_state(rotor: Rotor, ball_angles_deg=None, kick_deg=(5.0, -3.0)) -> np.ndarray:
+    """Where the runs start: the balanced equilibrium (or the no-AB one with the balls
+    opposed) with the balls moved to ``ball_angles_deg``, or kicked by ``kick_deg``."""
+    from .simulate import initial_state
+
+    x0, _ = initial_state(rotor.cfg, rotor.rpm)
+    b = rotor.balls
+    if ball_angles_deg is not None:
+        x0[b] = np.radians(ball_angles_deg)
+    else:
+        x0[b] += np.radians(np.resize(np.asarray(kick_deg, float), len(b)))
+    return x0
+
+
+# -- the long-time motion at one speed --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LongRun:
+    """The settled motion at one speed (SI; rates in rev/s relative to the rotor)."""
+
+    rpm: float
+    motion: dyn.Motion
+    mean_load: float
+    mean_load_ci: float
+    peak_load: float
+    ball_rates: np.ndarray
+    tip_range: np.ndarray  # (blades, 2) min and max tip deflection, m
+    blades: list[int]
+    x_end: np.ndarray
+    t: np.ndarray = field(repr=False)
+    x: np.ndarray = field(repr=False)
+    load: np.ndarray = field(repr=False)
+
+
+def long_run(rotor: Rotor, x0=None, settle: float = SETTLE_S, run: float = RUN_S, lyapunov_s: float = LYAPUNOV_S,
+             rtol: float = RTOL, points_per_rev: int = 20) -> LongRun:
+    """Settle for ``settle`` s, then record ``run`` s and classify (Lyapunov over ``lyapunov_s`` s)."""
+    vf = rotor.field
+    x0 = start_state(rotor) if x0 is None else np.asarray(x0, float)
+    x_settled = dyn.flow(vf, x0, np.array([0.0, settle]), rtol=rtol)[0][-1] if settle > 0 else x0
+    t = rotor.grid(run, points_per_rev)
+    xs = dyn.flow(vf, x_settled, t, rtol=rtol)[0]
+    load, tips = rotor.loads(xs)
+    b0 = rotor.balls[0]
+    lyap = None
+    motion = dyn.classify(vf, t, xs, b0, 0.0, angle=True)
+    if motion.kind != "fixed point":
+        interval = max(motion.return_time, 0.005) if math.isfinite(motion.return_time) else 0.01
+        lyap = dyn.lyapunov(vf, xs[-1], lyapunov_s, interval, rtol=rtol)
+        motion = dyn.classify(vf, t, xs, b0, 0.0, angle=True, lyap=lyap)
+    mean, ci = window_mean(t, load, t[0], t[-1])
+    rates = np.array([np.polyfit(t, xs[:, i], 1)[0] / (2 * math.pi) for i in rotor.balls])
+    return LongRun(rotor.rpm, motion, mean, ci, float(load.max()), rates,
+                   np.column_stack([tips.min(axis=0), tips.max(axis=0)]), list(rotor.model.structure.present),
+                   xs[-1].copy(), t, xs, load)
+
+
+# -- the Hopf point of the balanced branch -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Hopf:
+    rpm: float
+    eigenvalue: complex
+    eigenvector: np.ndarray
+    x: np.ndarray  # the balanced state there
+
+    @property
+    def period(self) -> float:
+        return 2 * math.pi / abs(self.eigenvalue.imag)
+
+
+def _balanced_spectrum(cfg: Config, rpm: float):
+    rotor = Rotor.of(cfg, rpm)
+    e = rotor.equilibrium("balanced")
+    if e is None:
+        raise ValueError(f"no balanced equilibrium at {rpm:g} rpm")
+    x = np.concatenate([e.q, np.zeros_like(e.q)])
+    ev, V = np.linalg.eig(rotor.model.rhs_jacobian(x, rotor.p))
+    return x, ev, V
+
+
+def hopf(cfg: Config, rpm_lo: float, rpm_hi: float) -> Hopf:
+    """The speed in [rpm_lo, rpm_hi] where the balanced branch's largest real part crosses 0."""
+    g = lambda r: float(_balanced_spectrum(cfg, r)[1].real.max())
+    glo, ghi = g(rpm_lo), g(rpm_hi)
+    if glo * ghi > 0:
+        raise ValueError(f"the balanced branch does not change stability between {rpm_lo:g} and {rpm_hi:g} rpm")
+    r = brentq(g, rpm_lo, rpm_hi, xtol=1e-6)
+    x, ev, V = _balanced_spectrum(cfg, r)
+    k = int(np.argmax(ev.real + 1e-9 * (ev.imag > 0)))  # the critical pair, upper member
+    if ev[k].imag < 0:
+        k = int(np.argmin(np.abs(ev - np.conj(ev[k]))))
+    return Hopf(r, complex(ev[k]), V[:, k], x)
+
+
+def hopf_guess(h: Hopf, amplitude_deg: float, balls: list[int]) -> tuple[np.ndarray, float]:
+    """(x0, T) on the linear cycle x_H + a Re(v e^{i w t}) with ball-angle amplitude ``amplitude_deg``."""
+    v = h.eigenvector / np.max(np.abs(h.eigenvector[balls]))
+    return h.x + math.radians(amplitude_deg) * v.real, h.period
+
+
+def hopf_branch_start(cfg: Config, h: Hopf, amplitude_deg: float, log=None) -> dyn.OrbitPoint:
+    """The orbit born at the Hopf point with ball 1 swinging ``amplitude_deg`` about its
+    balanced angle; the speed is an unknown.  Phase: ball 1's rate is 0 at t = 0."""
+    rotor = Rotor.of(cfg, h.rpm)
+    b1 = rotor.balls[0]
+    rate = b1 + rotor.model.n_dof
+    family = lambda rpm: Rotor.of(cfg, rpm).field
+    ref = lambda rpm: balanced_angle(cfg, rpm, b1)
+    x0, T = hopf_guess(h, amplitude_deg, rotor.balls)
+    # rotate the linear cycle so that ball 1 is at its extreme (rate 0) at t = 0
+    v = h.eigenvector / h.eigenvector[b1]
+    x0 = h.x + math.radians(amplitude_deg) * v.real
+    pinned = {rate: lambda rpm: 0.0, b1: lambda rpm: ref(rpm) + math.radians(amplitude_deg)}
+    return dyn.shoot_in_parameter(family, x0, T, h.rpm, pinned, tol=ORBIT_TOL, rtol=ORBIT_RTOL, d_mu=0.05, log=log)
+
+
+def balanced_angle(cfg: Config, rpm: float, index: int) -> float:
+    return float(_balanced_spectrum(cfg, rpm)[0][index])
+
+
+# -- periodic orbits: one speed, and the branch from the Hopf point --------------------------------------
+
+
+@dataclass(frozen=True)
+class OrbitSummary:
+    """One periodic orbit of the rotor, in the units of the interface (SI, degrees)."""
+
+    rpm: float
+    period: float
+    ball_amplitude_deg: list[float]
+    peak_load: float
+    mean_load: float
+    tip_range: np.ndarray  # (blades, 2), m
+    multipliers: np.ndarray
+    trivial_error: float
+    stable: bool
+    residual: float
+    winding: tuple[int, ...]
+    orbit: dyn.PeriodicOrbit = field(repr=False)
+
+    def as_dict(self) -> dict:
+        return {"rpm": self.rpm, "period_s": self.period, "ball_amplitude_deg": self.ball_amplitude_deg,
+                "peak_bearing_load_N": self.peak_load, "mean_bearing_load_N": self.mean_load,
+                "blade_tip_range_m": self.tip_range.tolist(),
+                "multipliers": [[float(m.real), float(m.imag)] for m in self.multipliers],
+                "max_multiplier_modulus": float(np.max(np.abs(self.orbit.nontrivial))),
+                "trivial_multiplier_error": self.trivial_error, "stable": self.stable,
+                "residual": self.residual, "winding": list(self.winding)}
+
+
+def summarize(rotor: Rotor, orbit: dyn.PeriodicOrbit, samples: int = 400) -> OrbitSummary:
+    t, xs = dyn.orbit_samples(rotor.field, orbit, samples, rtol=1e-9)
+    load, tips = rotor.loads(xs)
+    b = rotor.balls
+    if any(orbit.winding):
+        amp = [180.0] * len(b)  # a circulating ball sweeps the whole track
+    else:
+        amp = [float(v) for v in np.degrees(np.ptp(xs[:, b], axis=0) / 2)]
+    return OrbitSummary(rotor.rpm, orbit.period, amp, float(load.max()), float(load.mean()),
+                        np.column_stack([tips.min(axis=0), tips.max(axis=0)]), orbit.multipliers,
+                        orbit.trivial_error, orbit.stable(), orbit.residual, orbit.winding, orbit)
+
+
+@dataclass(frozen=True)
+class Branch:
+    """Orbits along a branch, ordered as continued, and how the branch ended."""
+
+    points: list[OrbitSummary]
+    amplitudes_deg: list[float]
+    end: str
+    hopf: Hopf | None = None
+    stability_changes: list[dict] = field(default_factory=list)
+
+
+def crossing_kind(multipliers_unstable_side: np.ndarray, trivial_index: int | None = None) -> tuple[str, float]:
+    """How an orbit loses stability, from the nontrivial multiplier of largest modulus just past the change."""
+    mu = np.asarray(multipliers_unstable_side)
+    k = int(np.argmin(np.abs(mu - 1.0))) if trivial_index is None else trivial_index
+    rest = np.delete(mu, k)
+    m = rest[int(np.argmax(np.abs(rest)))]
+    arg = float(np.angle(m))
+    if abs(arg) < 0.02:
+        return "a real multiplier through +1 (fold or symmetry-breaking)", arg
+    if abs(abs(arg) - math.pi) < 0.02:
+        return "a real multiplier through -1 (period doubling)", arg
+    return f"a complex pair through the unit circle at angle {math.degrees(arg):.1f} deg (Neimark-Sacker: a torus)", arg
+
+
+def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, amplitude_max_deg: float = 170.0,
+                       first_deg: float = 1.0, step_deg: float = 2.0, min_step_deg: float = 0.05,
+                       max_points: int = 60, progress=None) -> Branch:
+    """Follow the orbit born at the Hopf point with ball 1's swing as the continuation
+    parameter (a fold in speed is then a regular point) and the speed as an unknown.
+
+    Stops when the speed leaves [rpm_min, ...], the swing reaches ``amplitude_max_deg``, the
+    period grows past 20 x its Hopf value (a homoclinic end), or the corrector fails with
+    the step below ``min_step_deg`` (reported with the residual).
+    """
+    pts, amps, changes = [], [], []
+    a, step = first_deg, step_deg
+    prev = None
+    end = ""
+    while len(pts) < max_points:
+        try:
+            op = _branch_point(cfg, h, a, prev)
+        except dyn.ShootingError as e:
+            if step <= min_step_deg or prev is None:
+                end = f"corrector failed at swing {a:.3g} deg ({e}); last orbit at {pts[-1].rpm:.1f} rpm" if pts else str(e)
+                break
+            step /= 2
+            a = amps[-1] + step
+            continue
+        rotor = Rotor.of(cfg, op.mu)
+        s = summarize(rotor, op.orbit)
+        if pts and s.stable != pts[-1].stable:
+            changes.append(_locate_change(cfg, h, prev, (op, a), s.stable))
+        pts.append(s)
+        amps.append(a)
+        if progress:
+            progress(s)
+        prev = (op, a)
+        if op.mu < rpm_min:
+            end = f"left the speed range below {rpm_min:g} rpm"
+            break
+        if s.period > 20 * h.period:
+            end = f"period {s.period:.4g} s > 20 x the Hopf period: approaching a homoclinic orbit"
+            break
+        if a >= amplitude_max_deg:
+            end = f"ball swing reached {amplitude_max_deg:g} deg"
+            break
+        a = min(a + step, amplitude_max_deg)
+        step = min(step * 1.5, 4 * step_deg)
+    else:
+        end = f"stopped after {max_points} orbits"
+    return Branch(pts, amps, end, h, changes)
+
+
+def _locate_change(cfg: Config, h: Hopf, before, after, stable_after: bool, iterations: int = 5) -> dict:
+    """Bisect the swing between two orbits of different stability; name the crossing."""
+    lo, hi = before, after  # (OrbitPoint, swing) pairs; lo has the stability of ``before``
+    for _ in range(iterations):
+        mid_a = 0.5 * (lo[1] + hi[1])
+        try:
+            op = _branch_point(cfg, h, mid_a, lo)
+        except dyn.ShootingError:
+            break
+        if op.orbit.stable() == stable_after:
+            hi = (op, mid_a)
+        else:
+            lo = (op, mid_a)
+    unstable = hi if not stable_after else lo
+    kind, arg = crossing_kind(unstable[0].orbit.multipliers)
+    return {"rpm": 0.5 * (lo[0].mu + hi[0].mu), "swing_deg": 0.5 * (lo[1] + hi[1]),
+            "rpm_bracket": sorted([lo[0].mu, hi[0].mu]), "becomes": "stable" if stable_after else "unstable",
+            "crossing": kind, "multiplier_angle_rad": arg}
+
+
+def _branch_point(cfg: Config, h: Hopf, amplitude_deg: float, prev) -> dyn.OrbitPoint:
+    if prev is None:
+        return hopf_branch_start(cfg, h, amplitude_deg)
+    op, a0 = prev
+    rotor = Rotor.of(cfg, op.mu)
+    b1 = rotor.balls[0]
+    rate = b1 + rotor.model.n_dof
+    x0 = op.orbit.x0.copy()
+    x0[b1] += math.radians(amplitude_deg - a0)
+    pinned = {rate: lambda rpm: 0.0, b1: lambda rpm: balanced_angle(cfg, rpm, b1) + math.radians(amplitude_deg)}
+    return dyn.shoot_in_parameter(lambda rpm: Rotor.of(cfg, rpm).field, x0, op.orbit.period, op.mu, pinned,
+                                  tol=ORBIT_TOL, rtol=ORBIT_RTOL, d_mu=0.05)
+
+
+def orbit_from_run(rotor: Rotor, lr: LongRun, segments: int = 1) -> dyn.PeriodicOrbit:
+    """Shoot from a settled run whose motion is periodic: the guess is the last section
+    point, the period the time between its returns, the winding from the angles then."""
+    vf = rotor.field
+    tc, xc = dyn.section(lr.t, lr.x, rotor.balls[0], 0.0, angle=True)
+    p = max(1, lr.motion.distinct)
+    if len(tc) < p + 1:
+        raise dyn.ShootingError("too few section crossings in the run to guess a period", math.nan)
+    x0, x1 = xc[-1 - p], xc[-1]
+    return dyn.shoot(vf, x0, float(tc[-1] - tc[-1 - p]), dyn.winding_of(vf, x0, x1), segments=segments,
+                     tol=ORBIT_TOL, rtol=ORBIT_RTOL)
+
+
+def speed_report(rotor: Rotor, lr: LongRun, orbit: OrbitSummary | None) -> dict:
+    """The ``limit-cycle`` JSON fields at one speed."""
+    out = {"rpm": rotor.rpm, "motion": lr.motion.kind, "evidence": lr.motion.reason,
+           "mean_bearing_load_N": lr.mean_load, "mean_bearing_load_ci_N": lr.mean_load_ci,
+           "peak_bearing_load_N": lr.peak_load, "ball_rate_rev_s": [float(r) for r in lr.ball_rates],
+           "blade_tip_range_m": lr.tip_range.tolist(), "blades": lr.blades,
+           "section_points": int(len(lr.motion.section_points)), "section_distinct": int(lr.motion.distinct),
+           "lyapunov_exponent_1_s": lr.motion.lyapunov.exponent if lr.motion.lyapunov else None,
+           "lyapunov_stderr_1_s": lr.motion.lyapunov.stderr if lr.motion.lyapunov else None,
+           "orbit_found": orbit is not None}
+    if orbit is not None:
+        d = orbit.as_dict()
+        out.update({k: d[k] for k in ("period_s", "ball_amplitude_deg", "multipliers", "stable", "residual",
+                                      "trivial_multiplier_error", "winding", "max_multiplier_modulus")})
+        out["orbit_peak_bearing_load_N"] = d["peak_bearing_load_N"]
+        out["orbit_mean_bearing_load_N"] = d["mean_bearing_load_N"]
+    return out
+
+
+def analyse_speed(cfg: Config, rpm: float, settle: float = SETTLE_S, run: float = RUN_S,
+                  lyapunov_s: float = LYAPUNOV_S, x0=None) -> dict:
+    """Long run at one speed; a periodic orbit by shooting where the motion is periodic."""
+    rotor = Rotor.of(cfg, rpm)
+    lr = long_run(rotor, x0, settle, run, lyapunov_s)
+    orbit = None
+    note = None
+    if lr.motion.kind == "periodic":
+        try:
+            orbit = summarize(rotor, orbit_from_run(rotor, lr))
+        except dyn.ShootingError as e:
+            note = f"shooting from the settled run did not converge at {rpm:g} rpm (scaled residual {e.residual:.3g})"
+    out = speed_report(rotor, lr, orbit)
+    if note:
+        out["shooting_failure"] = note
+    return out
+
+
+def _speed_piece(piece):
+    cfg, rpm, settle, run, lyap = piece
+    return analyse_speed(cfg, rpm, settle, run, lyap)
+
+
+def analyse_speeds(cfg: Config, rpms, settle: float = SETTLE_S, run: float = RUN_S, lyapunov_s: float = LYAPUNOV_S,
+                   executor: str = "process", scheduler: str | None = None) -> list[dict]:
+    from .executor import run_pieces
+
+    return run_pieces(_speed_piece, [(cfg, float(r), settle, run, lyapunov_s) for r in rpms], executor, scheduler,
+                      progress="long runs")
+
+
+def find_hopf(cfg: Config, rpms) -> Hopf | None:
+    """The first change of stability of the balanced branch along the grid ``rpms``, refined."""
+    rpms = sorted(float(r) for r in rpms)
+    prev = None
+    for r in rpms:
+        try:
+            g = float(_balanced_spectrum(cfg, r)[1].real.max())
+        except ValueError:
+            prev = None
+            continue
+        if prev is not None and prev[1] * g < 0:
+            return hopf(cfg, prev[0], r)
+        prev = (r, g)
+    return None
+
+
+# -- basins of attraction -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Attractor:
+    """A fixed point a basin point may settle to: its branch name and state."""
+
+    name: str
+    x: np.ndarray
+
+
+def stable_fixed_points(rotor: Rotor) -> list[Attractor]:
+    out = []
+    for e in eqm.equilibria(rotor.model, rotor.p, "all"):
+        if e.q is not None and e.converged and e.stability is not None and e.stability.stable:
+            out.append(Attractor(e.branch, np.concatenate([e.q, np.zeros_like(e.q)])))
+    return out
+
+
+#: basin labels beyond the fixed points' branch names
+CIRCULATING = "circulating"
+OSCILLATING = "oscillating"
+UNSETTLED = "unsettled"
+
+
+def basin_label(rotor: Rotor, x_end, t, xs, attractors: list[Attractor], rest_tol: float = 1e-5,
+                rate_tol: float = 0.25) -> str:
+    """The attractor a settled run (t, xs) is on: a stable fixed point by distance (ball
+    angles modulo 2 pi), else "circulating" if a ball's mean rate relative to the rotor
+    exceeds ``rate_tol`` rev/s, else "oscillating"."""
+    vf = rotor.field
+    sc = vf.scales
+    speed = float(np.max(np.abs(vf.f(x_end) / sc)))
+    b = rotor.balls
+    if speed < rest_tol:
+        for a in attractors:
+            d = (x_end - a.x) / sc
+            d[b] = np.angle(np.exp(1j * (x_end[b] - a.x[b])))
+            if np.max(np.abs(d)) < 1e-3:
+                return a.name
+        return UNSETTLED
+    rates = np.array([np.polyfit(t, xs[:, i], 1)[0] / (2 * math.pi) for i in b])
+    return CIRCULATING if np.any(np.abs(rates) > rate_tol) else OSCILLATING
+
+
+def _basin_piece(piece):
+    cfg, rpm, angles_deg, settle, window, attractors = piece
+    rotor = Rotor.of(cfg, rpm)
+    x0 = start_state(rotor, angles_deg)
+    vf = rotor.field
+    try:
+        x1 = dyn.flow(vf, x0, np.array([0.0, settle]), rtol=1e-7)[0][-1]
+        t = rotor.grid(window, 10)
+        xs = dyn.flow(vf, x1, t, rtol=1e-7)[0]
+    except FloatingPointError:
+        return "integration failed"
+    return basin_label(rotor, xs[-1], t, xs, attractors)
+
+
+def basins(cfg: Config, rpm: float, grid: int, settle: float = 3.0, window: float = 1.0,
+           executor: str = "process", scheduler: str | None = None, progress: bool = True) -> dict:
+    """Labels of a grid x grid map of initial ball angles (theta1, theta2) at ``rpm``.
+
+    theta_k = k * 360 / grid degrees; the rest of the state starts at the reference
+    equilibrium.  ``labels[i][j]`` is the start (theta_i, theta_j).
+    """
+    from .executor import run_pieces
+
+    rotor = Rotor.of(cfg, rpm)
+    if len(rotor.balls) != 2:
+        raise ValueError("basin maps are over two ball angles ([autobalancer] balls = 2)")
+    attractors = stable_fixed_points(rotor)
+    angles = [k * 360.0 / grid for k in range(grid)]
+    pieces = [(cfg, rpm, (a1, a2), settle, window, attractors) for a1 in angles for a2 in angles]
+    flat = run_pieces(_basin_piece, pieces, executor, scheduler, progress="basins" if progress else None)
+    labels = [flat[i * grid:(i + 1) * grid] for i in range(grid)]
+    names = sorted(set(flat))
+    shares = {n: flat.count(n) / len(flat) for n in names}
+    return {"rpm": rpm, "grid": grid, "angles_deg": angles, "labels": labels, "shares": shares,
+            "stable_fixed_points": [a.name for a in attractors], "settle_s": settle, "window_s": window}

@@ -1,0 +1,143 @@
+"""Region II on the compiled rotor (blade 3 lost, c_b = 0.02): the Hopf point of the
+balanced branch, the orbit born there, long-run statistics, basins and the commands."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autobal.runtime import dynamics as dyn
+from autobal.runtime import region2 as r2
+from autobal.runtime.paper import paper_config
+
+
+@pytest.fixture(scope="module")
+def one():
+    return paper_config().replace(blades__missing=[3])
+
+
+@pytest.fixture(scope="module")
+def hopf(one):
+    return r2.hopf(one, 9000.0, 9500.0)
+
+
+def test_hopf_point_is_a_stability_change_of_the_balanced_branch(one, hopf):
+    assert 9000 < hopf.rpm < 9500
+    below = r2._balanced_spectrum(one, hopf.rpm - 5)[1].real.max()
+    above = r2._balanced_spectrum(one, hopf.rpm + 5)[1].real.max()
+    assert below > 0 > above
+    assert abs(hopf.eigenvalue.real) < 1e-6 and hopf.eigenvalue.imag > 0
+
+
+@pytest.fixture(scope="module")
+def small_orbits(one, hopf):
+    return [r2.hopf_branch_start(one, hopf, a) for a in (0.5, 1.0, 2.0)]
+
+
+def test_orbit_amplitude_vanishes_at_the_hopf_point(hopf, small_orbits):
+    """Branch end at the Hopf point: swing -> 0 as the speed -> rpm_H, period -> 2 pi / Im(lambda)."""
+    gaps = [hopf.rpm - op.mu for op in small_orbits]
+    assert all(g > 0 for g in gaps)  # born below the Hopf speed: supercritical
+    # normal form: swing^2 proportional to the distance from the Hopf speed
+    ratios = [g / a ** 2 for g, a in zip(gaps, (0.5, 1.0, 2.0))]
+    assert ratios[0] == pytest.approx(ratios[1], rel=0.05)
+    periods = [op.orbit.period for op in small_orbits]
+    assert abs(periods[0] - hopf.period) < abs(periods[2] - hopf.period)
+    assert periods[0] == pytest.approx(hopf.period, rel=1e-4)
+
+
+def test_floquet_trivial_multiplier_and_stability(small_orbits):
+    # next to the Hopf point the amplitude multiplier is itself near 1 (0.99997 at 0.5 deg), and two
+    # nearly equal multipliers are ill-conditioned eigenvalues; at 2 deg they are 1 and 0.9995
+    assert small_orbits[2].orbit.trivial_error < 1e-6
+    for op in small_orbits:
+        assert op.orbit.stable()  # the small orbits of a supercritical Hopf attract
+        assert op.orbit.trivial_error < 1e-4
+
+
+def test_a_simulation_started_on_the_stable_orbit_stays_on_it(one, small_orbits):
+    op = small_orbits[1]
+    rotor = r2.Rotor.of(one, op.mu)
+    T = op.orbit.period
+    t = np.linspace(0.0, 6 * T, 6 * 100 + 1)
+    xs = dyn.flow(rotor.field, op.orbit.x0, t, rtol=1e-10)[0]
+    sc = rotor.field.scales
+    for k in range(1, 7):
+        assert np.max(np.abs(xs[100 * k] - op.orbit.x0) / sc) < 1e-5
+
+
+def test_fixed_speed_shooting_reproduces_the_parametric_orbit(one, small_orbits):
+    op = small_orbits[2]
+    rotor = r2.Rotor.of(one, op.mu)
+    x0 = op.orbit.x0.copy()
+    x0[rotor.balls[0]] += 1e-3  # a perturbed guess
+    orb = dyn.shoot(rotor.field, x0, op.orbit.period * 1.001, tol=r2.ORBIT_TOL, rtol=r2.ORBIT_RTOL, segments=2)
+    assert orb.period == pytest.approx(op.orbit.period, rel=1e-6)
+    assert orb.trivial_error < 1e-6
+
+
+def test_long_run_statistics_and_classification(one):
+    rotor = r2.Rotor.of(one, 7500.0)
+    lr = r2.long_run(rotor, settle=0.5, run=0.5, lyapunov_s=0.1)
+    assert lr.motion.kind in ("periodic", "quasi-periodic", "chaotic")
+    assert lr.mean_load > 0 and lr.mean_load_ci >= 0 and lr.peak_load >= lr.mean_load
+    assert lr.tip_range.shape == (7, 2) and np.all(lr.tip_range[:, 0] <= lr.tip_range[:, 1])
+    assert lr.load.min() >= 0
+
+
+def test_stable_balanced_rotor_is_a_fixed_point(one):
+    rotor = r2.Rotor.of(one, 12000.0)
+    x0 = r2.start_state(rotor, kick_deg=(0.5, -0.5))
+    lr = r2.long_run(rotor, x0, settle=8.0, run=0.5, lyapunov_s=0.1)
+    assert lr.motion.kind == "fixed point", lr.motion.reason
+    assert lr.mean_load < 1.0
+
+
+def test_basins_do_not_depend_on_the_executor(one):
+    kw = dict(settle=0.2, window=0.1, progress=False)
+    serial = r2.basins(one, 7500.0, 2, executor="serial", **kw)
+    pooled = r2.basins(one, 7500.0, 2, executor="process", **kw)
+    assert serial["labels"] == pooled["labels"]
+    assert sum(serial["shares"].values()) == pytest.approx(1.0)
+
+
+def _cli(*args):
+    exe = Path(sys.executable).parent / "autobal"  # the installed entry point (as a user runs it)
+    return subprocess.run([str(exe), *args], capture_output=True, text=True)
+
+
+def test_limit_cycle_command_json(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[blades]\nmissing = [3]\n")
+    out = _cli("limit-cycle", "--config", str(cfg), "--rpm", "7500", "--settle", "0.2", "--run", "0.3",
+               "--lyapunov", "0.05", "--json")
+    assert out.returncode in (0, 3), out.stderr
+    d = json.loads(out.stdout)
+    for k in ("motion", "mean_bearing_load_N", "mean_bearing_load_ci_N", "peak_bearing_load_N", "ball_rate_rev_s"):
+        assert k in d
+    assert d["motion"] in ("fixed point", "periodic", "quasi-periodic", "chaotic")
+
+
+@pytest.mark.parametrize("args", [
+    ["limit-cycle", "--rpm", "0", "--json"],
+    ["limit-cycle", "--rpm", "7500", "--rpm-from", "1", "--json"],
+    ["limit-cycle", "--rpm-from", "7000", "--rpm-to", "8000", "--json"],
+    ["limit-cycle", "--rpm", "7500", "--run", "-1", "--json"],
+    ["basins", "--rpm", "7500", "--grid", "0", "--json"],
+    ["basins", "--rpm", "abc", "--json"],
+])
+def test_region2_commands_reject_bad_input(args):
+    out = _cli(*args)
+    assert out.returncode == 2, out.stderr
+    assert out.stdout == "" and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_basins_command_needs_two_balls(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[autobalancer]\nballs = 3\n")
+    out = _cli("basins", "--config", str(cfg), "--rpm", "7500", "--grid", "2", "--json")
+    assert out.returncode == 2 and "two balls" in out.stderr
