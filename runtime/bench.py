@@ -307,6 +307,63 @@ def scale_64x5() -> dict:
         return _subprocess(code, env)
 
 
+# -- region II ----------------------------------------------------------------------------------------
+
+
+def region2_timings(repeats: int = 3, basin_points: int = 8) -> dict:
+    """Periodic orbits and basins on the paper's case (blade 3 lost, c_b = 0.02).
+
+    - the stable orbit just below the Hopf point, from a settled simulation (settle + shoot);
+    - the unstable orbit at 7500 rpm by fixed-speed multiple shooting, its guess from the
+      Hopf branch (no orbit attracts there, so no simulation settles onto one);
+    - basin points (3 s settle + 1 s window each), serial against the process pool.
+    """
+    from . import dynamics as dyn
+    from . import region2 as r2
+    from .paper import paper_config
+
+    one = paper_config().replace(blades__missing=[3])
+    h = r2.hopf(one, 9000.0, 9500.0)
+    near = r2.hopf_branch_start(one, h, 3.0)
+    rotor = r2.Rotor.of(one, float(near.mu))
+
+    def settled_orbit():
+        x0 = r2.start_state(rotor, kick_deg=(2.0, -2.0))
+        lr = r2.long_run(rotor, x0, settle=1.0, run=0.2, lyapunov_s=0.05)
+        tc, xc = dyn.section(lr.t, lr.x, rotor.balls[0] + rotor.model.n_dof, 0.0, direction=-1)
+        return dyn.shoot(rotor.field, xc[-2], float(tc[-1] - tc[-2]), tol=r2.ORBIT_TOL, rtol=r2.ORBIT_RTOL)
+
+    stable = alternate({"settled": settled_orbit}, repeats)["settled"]
+    orb = settled_orbit()
+    br = r2.continue_from_hopf(one, h, 7500.0, max_points=40)
+    guess = min(br.points, key=lambda s: abs(s.rpm - 7500.0))
+    r75 = r2.Rotor.of(one, 7500.0)
+    segs = r2.segments_for(guess.orbit)
+
+    def orbit_7500():
+        return dyn.shoot(r75.field, guess.orbit.x0, guess.period, segments=segs, tol=r2.ORBIT_TOL, rtol=r2.ORBIT_RTOL)
+
+    t75 = alternate({"7500": orbit_7500}, repeats)["7500"]
+    o75 = orbit_7500()
+    grid = 24
+    angles = [(i * 360.0 / grid, j * 360.0 / grid) for i in range(grid) for j in range(grid)]
+    rng = np.random.default_rng(0)
+    pick = [angles[k] for k in rng.choice(len(angles), basin_points, replace=False)]
+    attractors = r2.stable_fixed_points(r2.Rotor.of(one, 7500.0))
+    pieces = [(one, 7500.0, a, 3.0, 1.0, attractors) for a in pick]
+    from .executor import run_pieces
+
+    b = alternate({"serial": lambda: run_pieces(r2._basin_piece, pieces, "serial"),
+                   "process": lambda: run_pieces(r2._basin_piece, pieces, "process")}, max(1, repeats - 1))
+    return {"hopf_rpm": h.rpm, "stable_rpm": float(near.mu), "stable_orbit": stable, "stable_period": orb.period,
+            "stable_trivial": orb.trivial_error, "orbit_7500": t75, "orbit_7500_period": o75.period,
+            "orbit_7500_segments": segs, "orbit_7500_max_multiplier": float(np.max(np.abs(o75.nontrivial))),
+            "orbit_7500_trivial": o75.trivial_error, "branch_points": len(br.points),
+            "basin_points": basin_points, "basin_serial": b["serial"], "basin_process": b["process"],
+            "basin_per_second_serial": basin_points / b["serial"]["median"],
+            "basin_per_second_process": basin_points / b["process"]["median"]}
+
+
 # -- report --------------------------------------------------------------------------------------------
 
 
@@ -390,6 +447,22 @@ def render(r: dict) -> str:
                 "The generated C holds one copy of each component function (hub, blade, ball) whatever the blade "
                 "count; the system is composed of calls at the CasADi MX level, so compile time does not grow with "
                 "the number of blades.", ""]
+    if "region2" in r:
+        g = r["region2"]
+        full = 24 * 24
+        out += ["## Region II: periodic orbits and basins (blade 3 lost, c_b = 0.02)", "",
+                f"- the stable orbit at {g['stable_rpm']:.1f} rpm (Hopf point {g['hopf_rpm']:.1f} rpm), from a settled "
+                f"simulation (1.2 s simulated + single shooting): **{_s(g['stable_orbit'])} s**; T = {g['stable_period'] * 1e3:.3f} ms, "
+                f"trivial multiplier within {g['stable_trivial']:.1e} of 1",
+                f"- the unstable orbit at 7500 rpm ({g['orbit_7500_segments']} shooting segments, guess from the Hopf "
+                f"branch): **{_s(g['orbit_7500'])} s**; T = {g['orbit_7500_period'] * 1e3:.3f} ms, largest multiplier "
+                f"{g['orbit_7500_max_multiplier']:.1f}, trivial within {g['orbit_7500_trivial']:.1e}. At 7500 rpm no orbit "
+                "attracts (the settled motion is chaotic), so no simulation settles onto it.",
+                f"- basins at 7500 rpm, {g['basin_points']} of the 24 x 24 starts (3 s settle + 1 s window each): "
+                f"serial {_s(g['basin_serial'])} s = **{g['basin_per_second_serial']:.2f} points/s**; process pool "
+                f"{_s(g['basin_process'])} s = **{g['basin_per_second_process']:.2f} points/s** "
+                f"({g['basin_serial']['median'] / g['basin_process']['median']:.2f}x); the full 24 x 24 map takes about "
+                f"{full / g['basin_per_second_process'] / 60:.0f} min with the pool.", ""]
     return "\n".join(out)
 
 
@@ -397,11 +470,18 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="autobal-bench")
     ap.add_argument("--out", default="BENCHMARKS.md")
     ap.add_argument("--quick", action="store_true", help="fewer repeats and sizes")
-    ap.add_argument("--only", nargs="*", help="sections: derive generate eval table3 sweep scale")
+    ap.add_argument("--only", nargs="*", help="sections: derive generate eval table3 sweep scale region2; the "
+                    "others are kept from the existing BENCHMARKS.json")
     args = ap.parse_args(argv)
-    sections = args.only or ["derive", "generate", "eval", "table3", "sweep", "scale"]
+    sections = args.only or ["derive", "generate", "eval", "table3", "sweep", "scale", "region2"]
     rep = 2 if args.quick else 3
     r = {"machine": machine()}
+    previous = Path(args.out).with_suffix(".json")
+    if args.only and previous.exists():  # a partial run updates its sections, keeps the rest
+        kept = json.loads(previous.read_text())
+        r.update({k: v for k, v in kept.items() if k not in args.only and k != "machine"})
+        r["dates"] = kept.get("dates", {})
+    r.setdefault("dates", {})
     steps = {
         "derive": lambda: derivation_times(blades=(8, 16) if args.quick else (8, 16, 32, 64), repeats=1 if args.quick else 2),
         "generate": lambda: generation_times(rep),
@@ -409,11 +489,13 @@ def main(argv=None) -> int:
         "table3": lambda: table3(repeats=2 if args.quick else 5),
         "sweep": lambda: sweep_throughput(),
         "scale": scale_64x5,
+        "region2": lambda: region2_timings(2 if args.quick else 3),
     }
     for name in sections:
         print(f"bench: {name} ...", file=sys.stderr)
         t = time.perf_counter()
         r[name] = steps[name]()
+        r["dates"][name] = time.strftime("%Y-%m-%d")
         print(f"bench: {name} done in {time.perf_counter() - t:.0f} s", file=sys.stderr)
     text = render(r)
     from ..derive.keys import atomic_write

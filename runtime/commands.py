@@ -300,7 +300,8 @@ def cmd_limit_cycle(args) -> int:
     h = r2.find_hopf(cfg, rpms)
     payload = {"rpm_from": a, "rpm_to": b, "steps": args.steps}
     if h is None:
-        payload.update({"hopf": None, "branch": [], "end": "no change of stability of the balanced branch in the range"})
+        payload.update({"hopf": None, "branch": [], "stability_changes": [],
+                        "end": "no change of stability of the balanced branch in the range"})
     else:
         bar = None
         if not args.json or sys.stderr.isatty():
@@ -308,14 +309,14 @@ def cmd_limit_cycle(args) -> int:
 
             bar = tqdm(desc="orbit branch", file=sys.stderr, unit="orbit")
         try:
-            br = r2.continue_from_hopf(cfg, h, lo, progress=(lambda s: bar.update()) if bar else None)
+            br = r2.continue_from_hopf(cfg, h, lo, hi, progress=(lambda s: bar.update()) if bar else None)
         finally:
             if bar:
                 bar.close()
         payload.update({"hopf": {"rpm": h.rpm, "eigenvalue": [h.eigenvalue.real, h.eigenvalue.imag],
                                  "period_s": h.period},
                         "branch": [dict(s.as_dict(), swing_parameter_deg=amp) for s, amp in zip(br.points, br.amplitudes_deg)],
-                        "end": br.end})
+                        "stability_changes": br.stability_changes, "end": br.end})
     if args.motion:
         payload["points"] = r2.analyse_speeds(cfg, rpms, settle, run, lyap, args.executor, args.scheduler)
     payload["converged"] = True
@@ -324,6 +325,8 @@ def cmd_limit_cycle(args) -> int:
         lines.append(f"  {s['rpm']:9.2f} rpm  T {s['period_s']:.5g} s  swing {s['ball_amplitude_deg'][0]:6.2f} deg  "
                      f"peak {s['peak_bearing_load_N']:7.2f} N  |mu|max {s['max_multiplier_modulus']:.5f}  "
                      f"{'stable' if s['stable'] else 'unstable'}")
+    for c in payload["stability_changes"]:
+        lines.append(f"  becomes {c['becomes']} at {c['rpm']:.2f} rpm (swing {c['swing_deg']:.2f} deg): {c['crossing']}")
     if h:
         lines.append("branch end: " + payload["end"])
     for p in payload.get("points", []):

@@ -169,44 +169,44 @@ def winding_of(vf: VectorField, x_start, x_end) -> tuple[int, ...]:
     return tuple(int(round((x_end[i] - x_start[i]) / TWO_PI)) for i in vf.angles)
 
 
-def shoot(vf: VectorField, x0, period: float, winding=None, segments: int = 1, tol: float = 1e-9,
-          max_iter: int = 30, rtol: float = 1e-10, nodes=None, log=None) -> PeriodicOrbit:
-    """Newton on the (multiple-)shooting residual from the guess (x0, period).
+@dataclass(frozen=True)
+class Condition:
+    """One scalar equation on the first node: ``row`` . (x_0 / scale) = ``value(mu)``."""
 
-    Unknowns: ``segments`` start points and T.  Equations: each segment's end equals the
-    next start (the last: x(0) + 2 pi winding), and the phase condition
-    f(x0_guess) . (x_0 - x0_guess) = 0 (a section through the guess, across the flow).
-    ``tol`` bounds the residual in x / scale.  ``nodes`` (segments, n) overrides the
-    start points; by default they come from integrating the guess.
-    ``log(iteration, residual, step, period)`` is called after each Newton step.
-    Raises ``ShootingError`` if Newton does not converge.
+    row: np.ndarray
+    value: Callable[[float], float]
+
+
+def _newton(family: Callable[[float], VectorField], X, T: float, mu: float, conditions: list[Condition],
+            free_mu: bool, winding, tol: float, max_iter: int, rtol: float, d_mu: float, log):
+    """Damped Newton on the multiple-shooting equations (see ``shoot``); returns (X, T, mu, M, res, it).
+
+    Unknowns, scaled: the nodes X / scale, T, and mu when ``free_mu``.  The segment
+    Jacobians are state-transition matrices from the variational equations; only the
+    single direction d x / d mu is a central difference (step ``d_mu``).
     """
-    n, m = vf.n, int(segments)
+    vf = family(mu)
+    n, m = vf.n, X.shape[0]
     sc = vf.scales
-    winding = tuple(winding) if winding is not None else (0,) * len(vf.angles)
     shift = _shift(vf, winding)
-    x0 = np.asarray(x0, float)
-    if nodes is None:
-        nodes = flow(vf, x0, np.linspace(0.0, period, m + 1), rtol=rtol)[0][:m] if m > 1 else x0[None, :]
-    X = np.array(nodes, float).reshape(m, n)
-    T = float(period)
-    anchor = x0.copy()
-    normal = vf.f(anchor) / sc  # the phase condition in scaled coordinates
+    N = m * n + 1 + int(free_mu)
 
-    def evaluate(X, T, with_jacobian):
+    def evaluate(X, T, mu, with_jacobian):
+        f = family(mu)
         ends, Ms = [], []
         for i in range(m):
             if with_jacobian:
-                xs, V = flow(vf, X[i], np.array([0.0, T / m]), np.diag(sc), rtol=rtol)
-                Ms.append(V / sc[None, :])  # the state-transition matrix
+                xs, V = flow(f, X[i], np.array([0.0, T / m]), np.diag(sc), rtol=rtol)
+                Ms.append(V / sc[None, :])  # the state-transition matrix of segment i
             else:
-                xs = flow(vf, X[i], np.array([0.0, T / m]), rtol=rtol)[0]
+                xs = flow(f, X[i], np.array([0.0, T / m]), rtol=rtol)[0]
             ends.append(xs[-1])
         nxt = np.vstack([X[1:], X[:1] + shift])
-        r = np.concatenate([((np.array(ends) - nxt) / sc).ravel(), [normal @ ((X[0] - anchor) / sc)]])
-        return r, np.array(ends), Ms
+        r = np.concatenate([((np.array(ends) - nxt) / sc).ravel(),
+                            [c.row @ (X[0] / sc) - c.value(mu) for c in conditions]])
+        return r, np.array(ends), Ms, f
 
-    r, ends, Ms = evaluate(X, T, True)
+    r, ends, Ms, f = evaluate(X, T, mu, True)
     it = 0
     while True:
         res = float(np.max(np.abs(r)))
@@ -215,46 +215,84 @@ def shoot(vf: VectorField, x0, period: float, winding=None, segments: int = 1, t
         if it >= max_iter:
             raise ShootingError(f"shooting did not converge in {max_iter} iterations (scaled residual {res:.3g})", res)
         it += 1
-        # Jacobian in scaled unknowns (X / sc, T)
-        N = m * n + 1
-        A = np.zeros((N, N))
+        A = np.zeros((len(r), N))
         for i in range(m):
             rows = slice(i * n, (i + 1) * n)
             A[rows, i * n:(i + 1) * n] = Ms[i] * sc[None, :] / sc[:, None]  # D^-1 M D
             j = (i + 1) % m
             A[rows, j * n:(j + 1) * n] -= np.eye(n)
-            A[rows, -1] = vf.f(ends[i]) / sc / m
-        A[-1, :n] = normal
-        try:
-            d = np.linalg.solve(A, -r)
-        except np.linalg.LinAlgError:
-            d = np.linalg.lstsq(A, -r, rcond=None)[0]
+            A[rows, m * n] = f.f(ends[i]) / sc / m
+            if free_mu:
+                ep = flow(family(mu + d_mu), X[i], np.array([0.0, T / m]), rtol=rtol)[0][-1]
+                em = flow(family(mu - d_mu), X[i], np.array([0.0, T / m]), rtol=rtol)[0][-1]
+                A[rows, -1] = (ep - em) / (2 * d_mu) / sc
+        for k, c in enumerate(conditions):
+            A[m * n + k, :n] = c.row
+            if free_mu:
+                A[m * n + k, -1] = -(c.value(mu + d_mu) - c.value(mu - d_mu)) / (2 * d_mu)
+        d = np.linalg.lstsq(A, -r, rcond=None)[0]
         step = 1.0
         while True:
-            Xn = X + step * d[:-1].reshape(m, n) * sc[None, :]
-            Tn = T + step * d[-1]
+            Xn = X + step * d[:m * n].reshape(m, n) * sc[None, :]
+            Tn = T + step * d[m * n]
+            mun = mu + step * d[-1] if free_mu else mu
             try:
                 if Tn <= 0:
                     raise FloatingPointError
                 with np.errstate(all="ignore"), warnings.catch_warnings():
                     warnings.simplefilter("ignore")  # a trial step may leave the flow's domain
-                    rn, ends_n, _ = evaluate(Xn, Tn, False)
+                    rn = evaluate(Xn, Tn, mun, False)[0]
                 if np.max(np.abs(rn)) < (1 - 1e-4 * step) * res or step < 1 / 64:
                     break
             except FloatingPointError:
                 if step < 1 / 64:
                     raise ShootingError(f"shooting left the region where the flow is defined (scaled residual {res:.3g})", res)
             step /= 2
-        X, T = Xn, Tn
-        r, ends, Ms = evaluate(X, T, True)
+        X, T, mu = Xn, Tn, mun
+        r, ends, Ms, f = evaluate(X, T, mu, True)
         if log is not None:
-            log(it, float(np.max(np.abs(r))), step, T)
+            log(it, float(np.max(np.abs(r))), step, T, mu)
     M = np.eye(n)
     for Mi in Ms:
         M = Mi @ M
-    mu = np.linalg.eigvals(M)
-    mu = mu[np.argsort(-np.abs(mu))]
-    return PeriodicOrbit(X[0].copy(), T, winding, X.copy(), M, mu, res, it, m)
+    return X, T, mu, M, res, it
+
+
+def _orbit(X, T, winding, M, res, it) -> PeriodicOrbit:
+    mult = np.linalg.eigvals(M)
+    mult = mult[np.argsort(-np.abs(mult))]
+    return PeriodicOrbit(X[0].copy(), T, tuple(winding), X.copy(), M, mult, res, it, X.shape[0])
+
+
+def _nodes(vf: VectorField, x0, period: float, m: int, rtol: float) -> np.ndarray:
+    """Multiple-shooting nodes from integrating the guess (x0 alone for one segment)."""
+    x0 = np.asarray(x0, float)
+    return flow(vf, x0, np.linspace(0.0, period, m + 1), rtol=rtol)[0][:m] if m > 1 else x0[None, :].copy()
+
+
+def shoot(vf: VectorField, x0, period: float, winding=None, segments: int = 1, tol: float = 1e-9,
+          max_iter: int = 30, rtol: float = 1e-10, nodes=None, log=None) -> PeriodicOrbit:
+    """Newton on the (multiple-)shooting residual from the guess (x0, period).
+
+    Unknowns: ``segments`` start points and T.  Equations: each segment's end equals the
+    next start (the last: x(0) + 2 pi winding), and the phase condition
+    f(x0_guess) . (x_0 - x0_guess) = 0 (a section through the guess, across the flow).
+    ``tol`` bounds the residual in x / scale.  ``nodes`` (segments, n) overrides the
+    start points; by default they come from integrating the guess.  Several segments
+    keep the Newton matrix well conditioned when the orbit is strongly unstable (each
+    segment's transition matrix is moderate where their product is not).
+    ``log(iteration, residual, step, period, mu)`` is called after each Newton step.
+    Raises ``ShootingError`` if Newton does not converge.
+    """
+    sc = vf.scales
+    winding = tuple(winding) if winding is not None else (0,) * len(vf.angles)
+    x0 = np.asarray(x0, float)
+    X = np.array(nodes, float).reshape(segments, vf.n) if nodes is not None else _nodes(vf, x0, period, segments, rtol)
+    normal = vf.f(x0) / sc
+    phase = Condition(normal, lambda _mu, c=float(normal @ (x0 / sc)): c)
+    X, T, _, M, res, it = _newton(lambda _mu: vf, X, float(period), 0.0, [phase], False, winding, tol, max_iter,
+                                  rtol, 0.0, log)
+    return _orbit(X, T, winding, M, res, it)
 
 
 @dataclass(frozen=True)
@@ -267,77 +305,29 @@ class OrbitPoint:
 
 def shoot_in_parameter(family: Callable[[float], VectorField], x0, period: float, mu: float, pinned: dict,
                        tol: float = 1e-9, max_iter: int = 20, rtol: float = 1e-10, d_mu: float | None = None,
-                       log=None) -> OrbitPoint:
-    """Newton for (x0, T, mu) with x(T) = x0 and two components pinned: x0[i] = value(mu).
+                       segments: int = 1, log=None) -> OrbitPoint:
+    """Newton for (nodes, T, mu) with two components of x(0) pinned: x0[i] = value(mu).
 
     ``pinned`` maps two indices to functions of mu (one is the phase condition, e.g. a
     rate = 0, the other sets the amplitude, e.g. an angle = its equilibrium value + a).
-    Used to start a branch at a Hopf point, where the amplitude, not the parameter, is
-    the good coordinate: a fold in mu is then a regular point.  The monodromy comes from
-    the variational equations; only d x(T) / d mu (one direction) is a central difference.
+    Used to start and follow a branch from a Hopf point, where the amplitude, not the
+    parameter, is the good coordinate: a fold in mu is then a regular point.
     """
-    vf0 = family(mu)
-    n = vf0.n
-    sc = vf0.scales
-    idx = list(pinned)
-    if len(idx) != 2:
+    vf = family(mu)
+    sc = vf.scales
+    if len(pinned) != 2:
         raise ValueError("pin exactly two components (phase and amplitude)")
-    x = np.asarray(x0, float).copy()
-    T, mu = float(period), float(mu)
+    conds = []
+    for i, fn in pinned.items():
+        row = np.zeros(vf.n)
+        row[i] = 1.0
+        conds.append(Condition(row, lambda m, fn=fn, s=sc[i]: fn(m) / s))
+    X = _nodes(vf, x0, period, segments, rtol)
+    winding = (0,) * len(vf.angles)
     h = d_mu if d_mu is not None else 1e-6 * max(1.0, abs(mu))
-
-    def residual(x, T, mu, with_jacobian):
-        vf = family(mu)
-        if with_jacobian:
-            xs, V = flow(vf, x, np.array([0.0, T]), np.diag(sc), rtol=rtol)
-            M = V / sc[None, :]
-        else:
-            xs, M = flow(vf, x, np.array([0.0, T]), rtol=rtol)[0], None
-        r = np.concatenate([(xs[-1] - x) / sc, [(x[i] - pinned[i](mu)) / sc[i] for i in idx]])
-        return r, xs[-1], M, vf
-
-    r, end, M, vf = residual(x, T, mu, True)
-    it = 0
-    while True:
-        res = float(np.max(np.abs(r)))
-        if res < tol:
-            break
-        if it >= max_iter:
-            raise ShootingError(f"shooting did not converge in {max_iter} iterations (scaled residual {res:.3g})", res)
-        it += 1
-        A = np.zeros((n + 2, n + 2))
-        A[:n, :n] = M * sc[None, :] / sc[:, None] - np.eye(n)
-        A[:n, n] = vf.f(end) / sc
-        ep = flow(family(mu + h), x, np.array([0.0, T]), rtol=rtol)[0][-1]
-        em = flow(family(mu - h), x, np.array([0.0, T]), rtol=rtol)[0][-1]
-        A[:n, n + 1] = (ep - em) / (2 * h) / sc
-        for k, i in enumerate(idx):
-            A[n + k, i] = 1.0
-            A[n + k, n + 1] = -(pinned[i](mu + h) - pinned[i](mu - h)) / (2 * h) / sc[i]
-        d = np.linalg.lstsq(A, -r, rcond=None)[0]
-        step = 1.0
-        while True:
-            xn, Tn, mun = x + step * d[:n] * sc, T + step * d[n], mu + step * d[n + 1]
-            try:
-                if Tn <= 0:
-                    raise FloatingPointError
-                with np.errstate(all="ignore"), warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    rn = residual(xn, Tn, mun, False)[0]
-                if np.max(np.abs(rn)) < (1 - 1e-4 * step) * res or step < 1 / 64:
-                    break
-            except FloatingPointError:
-                if step < 1 / 64:
-                    raise ShootingError(f"shooting left the region where the flow is defined (scaled residual {res:.3g})", res)
-            step /= 2
-        x, T, mu = xn, Tn, mun
-        r, end, M, vf = residual(x, T, mu, True)
-        if log is not None:
-            log(it, float(np.max(np.abs(r))), step, T, mu)
-    mult = np.linalg.eigvals(M)
-    mult = mult[np.argsort(-np.abs(mult))]
-    orbit = PeriodicOrbit(x.copy(), T, (0,) * len(vf.angles), x[None, :].copy(), M, mult, res, it, 1)
-    return OrbitPoint(orbit, mu)
+    X, T, mu, M, res, it = _newton(family, X, float(period), float(mu), conds, True, winding, tol, max_iter,
+                                   rtol, h, log)
+    return OrbitPoint(_orbit(X, T, winding, M, res, it), mu)
 
 
 def orbit_samples(vf: VectorField, orbit: PeriodicOrbit, points: int = 400, rtol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:

@@ -100,7 +100,8 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
     one = cfg.replace(blades__missing=[3])
     one_no = analysis.no_ab(one)
     undamaged_no = analysis.no_ab(cfg)
-    stages = ["models", "Campbell", "sweeps", "drag studies", "c_b* maps", "regions I", "simulations", "appendix", "report"]
+    stages = ["models", "Campbell", "sweeps", "drag studies", "c_b* maps", "regions I", "simulations", "region II",
+              "appendix", "report"]
     bar = None
     if progress:
         from tqdm import tqdm
@@ -210,6 +211,10 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
     lc_mean, lc_ci = studies.window_mean(sim7_ab["t"], sim7_ab["load"], 2.0, 4.0)
     fp7 = analysis.equilibrium_set(one, 7500.0, "all")
     done("simulations")
+    # -- region II (beyond the paper): the motion, the orbit branch from the Hopf point, basins ----------------
+    stage("region II")
+    r2 = region_two_study(one, tab_ab, executor, fine, out, figs)
+    done("region II")
     # -- appendix --------------------------------------------------------------------------------------
     stage("appendix")
     from ..derive.compare import compare, write_report
@@ -264,7 +269,7 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
                    mu_variants=mass_ratio_variants(cfg), D_min=D_min, m_b_min=m_b_min, lc_mean=lc_mean, lc_ci=lc_ci,
                    sim7_ab=sim7_ab, n_stable7=n_stable7, ph_no=ph_no, ph_ab=ph_ab,
                    balls_no_ab_15k=pt15, no_ab_7500=pt7, timings=timings, wall=time.perf_counter() - t_start,
-                   rigid_crossing=rigid_crossing(cfg))
+                   rigid_crossing=rigid_crossing(cfg), r2=r2)
     from .report import write_report as write_paper_report
 
     paths = write_paper_report(out, context)
@@ -341,6 +346,27 @@ def rigid_crossing(cfg: Config) -> dict:
         M = cfg.get("hub", "mass") + n * m * L + balls * cfg.ball_mass
         out[name] = math.sqrt(k / M) * 60 / (2 * math.pi)
     return out
+
+
+def region_two_study(one: Config, tab_ab: dict, executor: str, fine: bool, out: Path, figs: dict) -> dict:
+    """Region II with the AB, blade 3 lost: the Hopf point of the balanced branch, the orbit
+    branch born there, the long-run motion at several speeds and (``fine``) basin maps."""
+    from . import region2
+
+    speeds = np.arange(4000.0, 9501.0, 500.0) if fine else np.array([6000.0, 7500.0, 9000.0])
+    settle, run, lyap = (3.0, 4.0, 2.0) if fine else (2.0, 2.0, 1.0)
+    h = region2.hopf(one, 9000.0, 9500.0)
+    branch = region2.continue_from_hopf(one, h, float(speeds.min()), max_points=40 if fine else 8)
+    motions = region2.analyse_speeds(one, speeds, settle, run, lyap, executor)
+    rows = [dict(s.as_dict(), swing_parameter_deg=a) for s, a in zip(branch.points, branch.amplitudes_deg)]
+    figs["region2"] = figures.orbit_branch(tab_ab, rows, h.rpm, motions, out / "region2_orbits.png")
+    basin = {}
+    if fine:
+        for rpm in (7500.0, 12000.0):
+            basin[rpm] = region2.basins(one, rpm, 24, executor=executor, progress=False)
+            figs[f"basins{int(rpm)}"] = figures.basin_map(basin[rpm], out / f"basins_{int(rpm)}.png")
+    return {"hopf": h, "branch": branch, "rows": rows, "motions": motions, "basins": basin,
+            "settle": settle, "run": run, "lyapunov": lyap}
 
 
 def regions_one_study(cfg_no_ab: Config, rpms) -> dict:

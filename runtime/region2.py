@@ -273,13 +273,13 @@ def crossing_kind(multipliers_unstable_side: np.ndarray, trivial_index: int | No
     return f"a complex pair through the unit circle at angle {math.degrees(arg):.1f} deg (Neimark-Sacker: a torus)", arg
 
 
-def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, amplitude_max_deg: float = 170.0,
+def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = math.inf, amplitude_max_deg: float = 170.0,
                        first_deg: float = 1.0, step_deg: float = 2.0, min_step_deg: float = 0.05,
                        max_points: int = 60, progress=None) -> Branch:
     """Follow the orbit born at the Hopf point with ball 1's swing as the continuation
     parameter (a fold in speed is then a regular point) and the speed as an unknown.
 
-    Stops when the speed leaves [rpm_min, ...], the swing reaches ``amplitude_max_deg``, the
+    Stops when the speed leaves [rpm_min, rpm_max], the swing reaches ``amplitude_max_deg``, the
     period grows past 20 x its Hopf value (a homoclinic end), or the corrector fails with
     the step below ``min_step_deg`` (reported with the residual).
     """
@@ -306,8 +306,8 @@ def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, amplitude_max_deg: 
         if progress:
             progress(s)
         prev = (op, a)
-        if op.mu < rpm_min:
-            end = f"left the speed range below {rpm_min:g} rpm"
+        if not rpm_min <= op.mu <= rpm_max:
+            end = f"left the speed range [{rpm_min:g}, {rpm_max:g}] rpm"
             break
         if s.period > 20 * h.period:
             end = f"period {s.period:.4g} s > 20 x the Hopf period: approaching a homoclinic orbit"
@@ -353,7 +353,14 @@ def _branch_point(cfg: Config, h: Hopf, amplitude_deg: float, prev) -> dyn.Orbit
     x0[b1] += math.radians(amplitude_deg - a0)
     pinned = {rate: lambda rpm: 0.0, b1: lambda rpm: balanced_angle(cfg, rpm, b1) + math.radians(amplitude_deg)}
     return dyn.shoot_in_parameter(lambda rpm: Rotor.of(cfg, rpm).field, x0, op.orbit.period, op.mu, pinned,
-                                  tol=ORBIT_TOL, rtol=ORBIT_RTOL, d_mu=0.05)
+                                  tol=ORBIT_TOL, rtol=ORBIT_RTOL, d_mu=0.05, segments=segments_for(op.orbit))
+
+
+def segments_for(orbit: dyn.PeriodicOrbit, growth: float = 10.0) -> int:
+    """Multiple-shooting segments so that each grows perturbations by about ``growth`` at most:
+    single shooting while the largest multiplier is moderate, more segments as it grows."""
+    mu = float(np.max(np.abs(orbit.multipliers)))
+    return 1 if mu <= growth else int(math.ceil(math.log(mu) / math.log(growth)))
 
 
 def orbit_from_run(rotor: Rotor, lr: LongRun, segments: int = 1) -> dyn.PeriodicOrbit:
@@ -447,37 +454,51 @@ class Attractor:
 
 
 def stable_fixed_points(rotor: Rotor) -> list[Attractor]:
+    """The stable fixed points at this speed, each also with its balls relabelled: the balls
+    are identical, so a state and its ball permutation are the same configuration."""
+    from itertools import permutations
+
+    b = rotor.balls
     out = []
     for e in eqm.equilibria(rotor.model, rotor.p, "all"):
         if e.q is not None and e.converged and e.stability is not None and e.stability.stable:
-            out.append(Attractor(e.branch, np.concatenate([e.q, np.zeros_like(e.q)])))
+            x = np.concatenate([e.q, np.zeros_like(e.q)])
+            for perm in permutations(range(len(b))):
+                y = x.copy()
+                y[b] = x[[b[k] for k in perm]]
+                out.append(Attractor(e.branch, y))
     return out
 
 
 #: basin labels beyond the fixed points' branch names
 CIRCULATING = "circulating"
 OSCILLATING = "oscillating"
-UNSETTLED = "unsettled"
 
 
-def basin_label(rotor: Rotor, x_end, t, xs, attractors: list[Attractor], rest_tol: float = 1e-5,
-                rate_tol: float = 0.25) -> str:
-    """The attractor a settled run (t, xs) is on: a stable fixed point by distance (ball
-    angles modulo 2 pi), else "circulating" if a ball's mean rate relative to the rotor
-    exceeds ``rate_tol`` rev/s, else "oscillating"."""
-    vf = rotor.field
-    sc = vf.scales
-    speed = float(np.max(np.abs(vf.f(x_end) / sc)))
+def _ball_distance(rotor: Rotor, xs, a: Attractor) -> np.ndarray:
+    """Largest ball-angle distance (rad, modulo 2 pi) from each state in xs to a fixed point."""
     b = rotor.balls
-    if speed < rest_tol:
-        for a in attractors:
-            d = (x_end - a.x) / sc
-            d[b] = np.angle(np.exp(1j * (x_end[b] - a.x[b])))
-            if np.max(np.abs(d)) < 1e-3:
-                return a.name
-        return UNSETTLED
-    rates = np.array([np.polyfit(t, xs[:, i], 1)[0] / (2 * math.pi) for i in b])
-    return CIRCULATING if np.any(np.abs(rates) > rate_tol) else OSCILLATING
+    return np.max(np.abs(np.angle(np.exp(1j * (xs[:, b] - a.x[b])))), axis=1)
+
+
+def basin_label(rotor: Rotor, t, xs, attractors: list[Attractor], near_deg: float = 3.0, rate_tol: float = 0.25) -> str:
+    """The attractor a settled run (t, xs) is on.
+
+    A stable fixed point when, over the last fifth of the window, the balls are on average
+    within ``near_deg`` of it, or no ball circulates and their mean distance has fallen by a
+    fifth since the window's first fifth (closing in; the slowest balanced modes decay at
+    about 0.6 1/s); else "circulating" if a ball's mean rate relative to the rotor exceeds
+    ``rate_tol`` rev/s; else "oscillating" (bounded, not at a stable fixed point).
+    """
+    rates = np.array([np.polyfit(t, xs[:, i], 1)[0] / (2 * math.pi) for i in rotor.balls])
+    circulating = bool(np.any(np.abs(rates) > rate_tol))
+    k = max(1, len(t) // 5)
+    for a in attractors:
+        d = _ball_distance(rotor, xs, a)
+        first, last = float(d[:k].mean()), float(d[-k:].mean())
+        if last < math.radians(near_deg) or (not circulating and last < 0.8 * first):
+            return a.name
+    return CIRCULATING if circulating else OSCILLATING
 
 
 def _basin_piece(piece):
@@ -491,7 +512,7 @@ def _basin_piece(piece):
         xs = dyn.flow(vf, x1, t, rtol=1e-7)[0]
     except FloatingPointError:
         return "integration failed"
-    return basin_label(rotor, xs[-1], t, xs, attractors)
+    return basin_label(rotor, t, xs, attractors)
 
 
 def basins(cfg: Config, rpm: float, grid: int, settle: float = 3.0, window: float = 1.0,
@@ -514,4 +535,4 @@ def basins(cfg: Config, rpm: float, grid: int, settle: float = 3.0, window: floa
     names = sorted(set(flat))
     shares = {n: flat.count(n) / len(flat) for n in names}
     return {"rpm": rpm, "grid": grid, "angles_deg": angles, "labels": labels, "shares": shares,
-            "stable_fixed_points": [a.name for a in attractors], "settle_s": settle, "window_s": window}
+            "stable_fixed_points": sorted(set(a.name for a in attractors)), "settle_s": settle, "window_s": window}

@@ -141,3 +141,22 @@ def test_basins_command_needs_two_balls(tmp_path):
     cfg.write_text("[autobalancer]\nballs = 3\n")
     out = _cli("basins", "--config", str(cfg), "--rpm", "7500", "--grid", "2", "--json")
     assert out.returncode == 2 and "two balls" in out.stderr
+
+
+def test_limit_cycle_branch_command(tmp_path):
+    """--rpm-from/--rpm-to: the Hopf point, then the branch down to the range's end, with the loss of
+    stability located and named."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[blades]\nmissing = [3]\n")
+    out = _cli("limit-cycle", "--config", str(cfg), "--rpm-from", "9120", "--rpm-to", "9300", "--steps", "4", "--json")
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    assert 9150 < d["hopf"]["rpm"] < 9250
+    rows = d["branch"]
+    assert len(rows) >= 2 and all(r["rpm"] < d["hopf"]["rpm"] for r in rows)
+    assert rows[0]["stable"] and not rows[-1]["stable"]
+    assert all(abs(r["trivial_multiplier_error"]) < 1e-4 and r["residual"] < 1e-6 for r in rows)
+    (change,) = d["stability_changes"]
+    assert change["becomes"] == "unstable" and rows[0]["rpm"] > change["rpm"] > rows[-1]["rpm"]
+    assert "multiplier" in change["crossing"] or "pair" in change["crossing"]
+    assert "left the speed range" in d["end"]
