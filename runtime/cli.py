@@ -168,6 +168,13 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("autobal: interrupted", file=sys.stderr)
         return 130
+    except ValueError as e:
+        from .analysis import BadRequest  # a request the configuration cannot answer: a user error
+
+        if not isinstance(e, BadRequest):
+            raise
+        print(f"autobal: error: {_line(e)}", file=sys.stderr)
+        return EXIT_USER
 
 
 if __name__ == "__main__":  # pragma: no cover

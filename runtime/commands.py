@@ -385,6 +385,13 @@ def cmd_paper(args) -> int:
 # -- registration -----------------------------------------------------------------------------
 
 
+def _parallel_options(parser, scheduler: bool = True) -> None:
+    """--executor (and --scheduler): how independent pieces run (``executor.run_pieces``)."""
+    parser.add_argument("--executor", choices=("serial", "process", "dask"), default="process")
+    if scheduler:
+        parser.add_argument("--scheduler", help="dask.distributed scheduler address (with --executor dask)")
+
+
 def add_commands(sub) -> None:
     e = sub.add_parser("equilibrium", help="fixed points at one speed, with stability")
     e.add_argument("--config")
@@ -417,7 +424,7 @@ def add_commands(sub) -> None:
     w.add_argument("--rpm-to", required=True)
     w.add_argument("--steps", required=True, type=int)
     w.add_argument("--branch", choices=BRANCHES, default="all")
-    w.add_argument("--executor", choices=("serial", "process", "dask"), default="process")
+    _parallel_options(w, scheduler=False)
     w.add_argument("--continuation", action="store_true",
                    help="follow each branch found at the first speed (previous solution as guess, step halving) "
                         "and report where branches end")
@@ -428,7 +435,7 @@ def add_commands(sub) -> None:
     pp = sub.add_parser("paper", help="reproduce the paper: headline table, figures and report")
     pp.add_argument("--out", default="out/paper")
     pp.add_argument("--fine", action="store_true", help="publication grids (slower)")
-    pp.add_argument("--executor", choices=("serial", "process", "dask"), default="process")
+    _parallel_options(pp, scheduler=False)
     pp.set_defaults(func=cmd_paper)
 
     lc = sub.add_parser("limit-cycle", help="region II: long-time motion, periodic orbits, Floquet multipliers")
@@ -441,8 +448,7 @@ def add_commands(sub) -> None:
     lc.add_argument("--settle", type=float, default=3.0, help="s simulated before recording (default 3)")
     lc.add_argument("--run", type=float, default=4.0, help="s recorded for the statistics (default 4)")
     lc.add_argument("--lyapunov", type=float, default=2.0, help="s for the largest Lyapunov exponent (default 2)")
-    lc.add_argument("--executor", choices=("serial", "process", "dask"), default="process")
-    lc.add_argument("--scheduler", help="dask.distributed scheduler address (with --executor dask)")
+    _parallel_options(lc)
     lc.add_argument("--json", action="store_true")
     lc.set_defaults(func=cmd_limit_cycle)
 
@@ -453,8 +459,7 @@ def add_commands(sub) -> None:
     bs.add_argument("--settle", type=float, default=3.0, help="s simulated before labelling (default 3)")
     bs.add_argument("--window", type=float, default=1.0, help="s over which the settled motion is labelled (default 1)")
     bs.add_argument("--plot", help="write the basin map to this PNG")
-    bs.add_argument("--executor", choices=("serial", "process", "dask"), default="process")
-    bs.add_argument("--scheduler", help="dask.distributed scheduler address (with --executor dask)")
+    _parallel_options(bs)
     bs.add_argument("--json", action="store_true")
     bs.set_defaults(func=cmd_basins)
 

@@ -178,8 +178,11 @@ class Condition:
 
 
 def _newton(family: Callable[[float], VectorField], X, T: float, mu: float, conditions: list[Condition],
-            free_mu: bool, winding, tol: float, max_iter: int, rtol: float, d_mu: float, log):
+            free_mu: bool, winding, tol: float, max_iter: int, rtol: float, d_mu: float, log, arc=None):
     """Damped Newton on the multiple-shooting equations (see ``shoot``); returns (X, T, mu, M, res, it).
+
+    ``arc`` = (tau, z_pred) adds the pseudo-arclength equation tau . (z - z_pred) = 0 on
+    z = [X / scale (flattened), T, mu] (needs ``free_mu``).
 
     Unknowns, scaled: the nodes X / scale, T, and mu when ``free_mu``.  The segment
     Jacobians are state-transition matrices from the variational equations; only the
@@ -204,6 +207,8 @@ def _newton(family: Callable[[float], VectorField], X, T: float, mu: float, cond
         nxt = np.vstack([X[1:], X[:1] + shift])
         r = np.concatenate([((np.array(ends) - nxt) / sc).ravel(),
                             [c.row @ (X[0] / sc) - c.value(mu) for c in conditions]])
+        if arc is not None:
+            r = np.append(r, arc[0] @ (np.concatenate([(X / sc).ravel(), [T, mu]]) - arc[1]))
         return r, np.array(ends), Ms, f
 
     r, ends, Ms, f = evaluate(X, T, mu, True)
@@ -230,6 +235,8 @@ def _newton(family: Callable[[float], VectorField], X, T: float, mu: float, cond
             A[m * n + k, :n] = c.row
             if free_mu:
                 A[m * n + k, -1] = -(c.value(mu + d_mu) - c.value(mu - d_mu)) / (2 * d_mu)
+        if arc is not None:
+            A[-1] = arc[0]
         d = np.linalg.lstsq(A, -r, rcond=None)[0]
         step = 1.0
         while True:
@@ -305,13 +312,14 @@ class OrbitPoint:
 
 def shoot_in_parameter(family: Callable[[float], VectorField], x0, period: float, mu: float, pinned: dict,
                        tol: float = 1e-9, max_iter: int = 20, rtol: float = 1e-10, d_mu: float | None = None,
-                       segments: int = 1, log=None) -> OrbitPoint:
+                       segments: int = 1, nodes=None, log=None) -> OrbitPoint:
     """Newton for (nodes, T, mu) with two components of x(0) pinned: x0[i] = value(mu).
 
     ``pinned`` maps two indices to functions of mu (one is the phase condition, e.g. a
     rate = 0, the other sets the amplitude, e.g. an angle = its equilibrium value + a).
     Used to start and follow a branch from a Hopf point, where the amplitude, not the
     parameter, is the good coordinate: a fold in mu is then a regular point.
+    ``nodes`` (segments, n) are the start points' guess (default: integrate from x0).
     """
     vf = family(mu)
     sc = vf.scales
@@ -322,12 +330,43 @@ def shoot_in_parameter(family: Callable[[float], VectorField], x0, period: float
         row = np.zeros(vf.n)
         row[i] = 1.0
         conds.append(Condition(row, lambda m, fn=fn, s=sc[i]: fn(m) / s))
-    X = _nodes(vf, x0, period, segments, rtol)
+    X = np.array(nodes, float).reshape(segments, vf.n) if nodes is not None else _nodes(vf, x0, period, segments, rtol)
     winding = (0,) * len(vf.angles)
     h = d_mu if d_mu is not None else 1e-6 * max(1.0, abs(mu))
     X, T, mu, M, res, it = _newton(family, X, float(period), float(mu), conds, True, winding, tol, max_iter,
                                    rtol, h, log)
     return OrbitPoint(_orbit(X, T, winding, M, res, it), mu)
+
+
+def shoot_arclength(family: Callable[[float], VectorField], nodes, period: float, mu: float, conditions: list[Condition],
+                    tangent: np.ndarray, z_pred: np.ndarray, tol: float = 1e-9, max_iter: int = 20,
+                    rtol: float = 1e-10, d_mu: float = 1e-6) -> OrbitPoint:
+    """A periodic orbit of the family on the pseudo-arclength plane tangent . (z - z_pred) = 0,
+    z = [nodes / scale, T, mu]: passes folds in mu and in the orbit's size alike.  One
+    ``conditions`` entry is the phase condition."""
+    vf = family(mu)
+    X = np.array(nodes, float).reshape(-1, vf.n)
+    winding = (0,) * len(vf.angles)
+    X, T, mu, M, res, it = _newton(family, X, float(period), float(mu), conditions, True, winding, tol, max_iter,
+                                   rtol, d_mu, None, arc=(np.asarray(tangent, float), np.asarray(z_pred, float)))
+    return OrbitPoint(_orbit(X, T, winding, M, res, it), mu)
+
+
+def orbit_vector(orbit: PeriodicOrbit, mu: float, scale: np.ndarray) -> np.ndarray:
+    """z = [nodes / scale, T, mu]: the point of an orbit branch in the unknowns of ``shoot_arclength``."""
+    return np.concatenate([(orbit.points / scale).ravel(), [orbit.period, mu]])
+
+
+def resample_nodes(vf: VectorField, orbit: PeriodicOrbit, segments: int, rtol: float = 1e-10) -> np.ndarray:
+    """The orbit's states at t = i T / segments, each integrated from the node before it."""
+    h = orbit.period / orbit.segments
+    out = []
+    for i in range(segments):
+        t = i * orbit.period / segments
+        j = min(int(t // h), orbit.segments - 1)
+        dt = t - j * h
+        out.append(orbit.points[j] if dt <= 0 else flow(vf, orbit.points[j], np.array([0.0, dt]), rtol=rtol)[0][-1])
+    return np.array(out)
 
 
 def orbit_samples(vf: VectorField, orbit: PeriodicOrbit, points: int = 400, rtol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
@@ -432,7 +471,8 @@ def distinct_points(points: np.ndarray, tol: float) -> int:
 class Motion:
     """The kind of motion and its evidence.
 
-    ``kind``: "fixed point", "periodic", "quasi-periodic" or "chaotic".
+    ``kind``: "fixed point", "periodic", "quasi-periodic", "chaotic", or "unsettled" when
+    the run is too short for a verdict.
     ``section_points`` (k, n) are the Poincare points used; ``distinct`` how many
     different points they form at the tolerance; ``return_time`` the mean time between
     crossings; ``lyapunov`` the largest exponent (None for a fixed point).
@@ -454,18 +494,42 @@ SECTION_TOL = 1e-4           # Poincare points closer than this (in x / scale) a
 MAX_PERIODIC_POINTS = 16     # a periodic orbit meets the section at most this often per period
 
 
+DECAY_FACTOR = 0.25  # the state speed's envelope falls by at least this factor over the run: closing in
+
+
+def speed_decay(vf: VectorField, t, x, windows: int = 8) -> float:
+    """exp(slope x duration) of a log-linear fit to the peak state speed in ``windows`` windows:
+    about 1 for stationary motion (periodic, torus, chaos), << 1 when closing in on a fixed point."""
+    sc = vf.scales
+    parts = np.array_split(np.arange(len(t)), windows)
+    if min(len(p) for p in parts) < 2:
+        return 1.0
+    peaks, times = [], []
+    for p in parts:
+        idx = p[:: max(1, len(p) // 10)]
+        peaks.append(max(float(np.max(np.abs(vf.f(x[i]) / sc))) for i in idx))
+        times.append(float(t[p].mean()))
+    peaks = np.maximum(np.array(peaks), 1e-300)
+    slope = np.polyfit(times, np.log(peaks), 1)[0]
+    return float(math.exp(slope * (t[-1] - t[0])))
+
+
 def classify(vf: VectorField, t, x, section_index: int, section_value: float = 0.0, angle: bool = False,
              lyap: Lyapunov | None = None, direction: int = 0) -> Motion:
     """Classify the settled trajectory (t, x) (transient already discarded).
 
-    A fixed point if the state is at rest at the end; otherwise from the Poincare points on
-    ``section_index``: finitely many distinct points (at most MAX_PERIODIC_POINTS) is
-    periodic; else chaotic when the largest Lyapunov exponent ``lyap`` is clearly positive
+    In order: a fixed point if the state is at rest at the end, or if it is still closing in
+    on one (the envelope of the state speed decays by DECAY_FACTOR over the run, or the
+    largest Lyapunov exponent ``lyap`` is clearly negative);
+    "unsettled" (no verdict: run longer) with fewer than 3 crossings of the section on
+    ``section_index``; periodic with finitely many distinct Poincare points (at most
+    MAX_PERIODIC_POINTS); else chaotic when the exponent is clearly positive
     (lambda T_return > CHAOS_EXPONENT and > 3 standard errors), quasi-periodic otherwise.
     """
     sc = vf.scales
     tail = x[len(x) * 3 // 4:]
     speed = float(max(np.max(np.abs(vf.f(xi) / sc)) for xi in tail[:: max(1, len(tail) // 20)]))
+    decay = speed_decay(vf, t, x)
     tc, xc = section(t, x, section_index, section_value, direction, angle)
     red = xc / sc
     if angle:
@@ -473,19 +537,22 @@ def classify(vf: VectorField, t, x, section_index: int, section_value: float = 0
         for i in vf.angles:
             red[:, i] = np.mod(xc[:, i], TWO_PI) / sc[i]
     ret = float(np.mean(np.diff(tc))) if len(tc) > 1 else math.inf
-    if speed < FIXED_POINT_SPEED or len(tc) < 3:
-        kind = "fixed point" if speed < FIXED_POINT_SPEED else "periodic" if len(tc) >= 2 else "fixed point"
-        reason = f"state speed {speed:.2g} (scaled), {len(tc)} section crossings"
-        if kind == "fixed point" and speed >= FIXED_POINT_SPEED:
-            reason += "; not at rest: run longer"
-        return Motion(kind, min(len(tc), 1), red, ret, None, speed, reason)
+    lam_text = f"lambda = {lyap.exponent:.3g} +- {lyap.stderr:.2g} 1/time" if lyap is not None else "no Lyapunov exponent"
+    if speed < FIXED_POINT_SPEED:
+        return Motion("fixed point", 0, red, ret, lyap, speed, f"at rest: state speed {speed:.2g} (scaled)")
+    if decay < DECAY_FACTOR or (lyap is not None and lyap.exponent < -3 * lyap.stderr and lyap.exponent < 0):
+        return Motion("fixed point", 0, red, ret, lyap, speed,
+                      f"attracting, still closing in: the state speed fell by {decay:.2g} over the run; {lam_text}")
+    if len(tc) < 3:
+        return Motion("unsettled", len(tc), red, ret, lyap, speed,
+                      f"{len(tc)} section crossings and not at rest ({lam_text}): run longer")
     distinct = distinct_points(red[len(red) // 2:], SECTION_TOL)
     if distinct <= MAX_PERIODIC_POINTS and len(red) // 2 >= 2 * distinct:
-        return Motion("periodic", distinct, red, ret, lyap, speed, f"{distinct} distinct section points")
+        return Motion("periodic", distinct, red, ret, lyap, speed, f"{distinct} distinct section points; {lam_text}")
     if lyap is None:
         return Motion("quasi-periodic", distinct, red, ret, None, speed,
                       f"{distinct} distinct section points; no Lyapunov exponent computed")
     lam = lyap.exponent * ret
     chaotic = lam > CHAOS_EXPONENT and lyap.exponent > 3 * lyap.stderr
-    why = f"{distinct} distinct section points; lambda = {lyap.exponent:.3g} +- {lyap.stderr:.2g} (lambda T_return = {lam:.3g})"
+    why = f"{distinct} distinct section points; {lam_text} (lambda T_return = {lam:.3g})"
     return Motion("chaotic" if chaotic else "quasi-periodic", distinct, red, ret, lyap, speed, why)

@@ -11,8 +11,11 @@ the angle components, and the integrator's state scales.  State order is the mod
   means, the peak load, each ball's mean rate relative to the rotor and the tip ranges.
 - ``hopf``: the speed where the balanced equilibrium changes stability, and its critical
   eigenvalue.
-- ``orbit_at``: a periodic orbit by shooting, from a settled simulation or from the
-  Hopf eigenvector; ``continue_orbit`` follows it in speed with step control.
+- ``orbit_from_run``: a periodic orbit by shooting from a settled run whose motion is
+  periodic; ``analyse_speed(s)`` combine it with ``long_run`` (the ``limit-cycle`` fields).
+- ``hopf_branch_start`` / ``continue_from_hopf``: the orbit born at the Hopf point, with
+  ball 1's swing as the continuation parameter and the speed as an unknown (single or
+  multiple shooting by the orbit's instability), step control, located stability changes.
 - ``basins``: a grid of initial ball angles, each run until it settles and labelled by
   the attractor it reaches; the points run through ``executor.run_pieces``.
 """
@@ -126,18 +129,29 @@ def long_run(rotor: Rotor, x0=None, settle: float = SETTLE_S, run: float = RUN_S
     t = rotor.grid(run, points_per_rev)
     xs = dyn.flow(vf, x_settled, t, rtol=rtol)[0]
     load, tips = rotor.loads(xs)
-    b0 = rotor.balls[0]
-    lyap = None
-    motion = dyn.classify(vf, t, xs, b0, 0.0, angle=True)
-    if motion.kind != "fixed point":
-        interval = max(motion.return_time, 0.005) if math.isfinite(motion.return_time) else 0.01
+    index, angle, direction = section_of(rotor, t, xs)
+    motion = dyn.classify(vf, t, xs, index, 0.0, angle=angle, direction=direction)
+    if motion.reason.startswith("at rest"):
+        lyap = None
+    else:
+        interval = min(max(motion.return_time, 0.005), 0.05) if math.isfinite(motion.return_time) else 0.01
         lyap = dyn.lyapunov(vf, xs[-1], lyapunov_s, interval, rtol=rtol)
-        motion = dyn.classify(vf, t, xs, b0, 0.0, angle=True, lyap=lyap)
+        motion = dyn.classify(vf, t, xs, index, 0.0, angle=angle, lyap=lyap, direction=direction)
     mean, ci = window_mean(t, load, t[0], t[-1])
     rates = np.array([np.polyfit(t, xs[:, i], 1)[0] / (2 * math.pi) for i in rotor.balls])
     return LongRun(rotor.rpm, motion, mean, ci, float(load.max()), rates,
                    np.column_stack([tips.min(axis=0), tips.max(axis=0)]), list(rotor.model.structure.present),
                    xs[-1].copy(), t, xs, load)
+
+
+def section_of(rotor: Rotor, t, xs, min_crossings: int = 10) -> tuple[int, bool, int]:
+    """(index, angle, direction) of the Poincare section: each relative revolution of ball 1
+    when it circulates (at least ``min_crossings`` in the run), else each maximum of its
+    angle (its rate through 0, decreasing) when it swings."""
+    b0 = rotor.balls[0]
+    if len(dyn.section(t, xs, b0, 0.0, angle=True)[0]) >= min_crossings:
+        return b0, True, 0
+    return b0 + rotor.model.n_dof, False, -1
 
 
 # -- the Hopf point of the balanced branch -------------------------------------------------------------
@@ -275,21 +289,23 @@ def crossing_kind(multipliers_unstable_side: np.ndarray, trivial_index: int | No
 
 def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = math.inf, amplitude_max_deg: float = 170.0,
                        first_deg: float = 1.0, step_deg: float = 2.0, min_step_deg: float = 0.05,
-                       max_points: int = 60, progress=None) -> Branch:
+                       max_points: int = 60, arclength_points: int = 40, progress=None) -> Branch:
     """Follow the orbit born at the Hopf point with ball 1's swing as the continuation
     parameter (a fold in speed is then a regular point) and the speed as an unknown.
 
     Stops when the speed leaves [rpm_min, rpm_max], the swing reaches ``amplitude_max_deg``, the
     period grows past 20 x its Hopf value (a homoclinic end), or the corrector fails with
-    the step below ``min_step_deg`` (reported with the residual).
+    the step below ``min_step_deg`` (reported with the residual).  When the swing corrector
+    fails (the swing itself turns), the branch goes on by secant pseudo-arclength
+    continuation (``arclength_points`` more orbits), which passes folds in either.
     """
     pts, amps, changes = [], [], []
     a, step = first_deg, step_deg
-    prev = None
+    prev = prev2 = None
     end = ""
     while len(pts) < max_points:
         try:
-            op = _branch_point(cfg, h, a, prev)
+            op = _branch_point(cfg, h, a, prev, prev2)
         except dyn.ShootingError as e:
             if step <= min_step_deg or prev is None:
                 end = f"corrector failed at swing {a:.3g} deg ({e}); last orbit at {pts[-1].rpm:.1f} rpm" if pts else str(e)
@@ -305,12 +321,9 @@ def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = ma
         amps.append(a)
         if progress:
             progress(s)
-        prev = (op, a)
-        if not rpm_min <= op.mu <= rpm_max:
-            end = f"left the speed range [{rpm_min:g}, {rpm_max:g}] rpm"
-            break
-        if s.period > 20 * h.period:
-            end = f"period {s.period:.4g} s > 20 x the Hopf period: approaching a homoclinic orbit"
+        prev, prev2 = (op, a), prev
+        end = _stop_reason(op.mu, s.period, rpm_min, rpm_max, h)
+        if end:
             break
         if a >= amplitude_max_deg:
             end = f"ball swing reached {amplitude_max_deg:g} deg"
@@ -319,7 +332,100 @@ def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = ma
         step = min(step * 1.5, 4 * step_deg)
     else:
         end = f"stopped after {max_points} orbits"
+    if end.startswith("corrector failed") and prev2 is not None and arclength_points > 0:
+        more, end2 = _continue_arclength(cfg, h, prev2[0], prev[0], rpm_min, rpm_max, arclength_points, progress)
+        for op, s in more:
+            if s.stable != pts[-1].stable:
+                changes.append({"rpm": 0.5 * (s.rpm + pts[-1].rpm), "rpm_bracket": sorted([s.rpm, pts[-1].rpm]),
+                                "becomes": "stable" if s.stable else "unstable",
+                                "crossing": crossing_kind((s if not s.stable else pts[-1]).multipliers)[0],
+                                "swing_deg": math.nan})
+            pts.append(s)
+            amps.append(_swing_parameter(cfg, op))
+        end = f"{end}; then by pseudo-arclength: {end2}"
+    if len(pts) >= 2:
+        end += "; " + end_diagnostics(pts, amps, h)
     return Branch(pts, amps, end, h, changes)
+
+
+def _stop_reason(rpm: float, period: float, rpm_min: float, rpm_max: float, h: Hopf) -> str:
+    if not rpm_min <= rpm <= rpm_max:
+        return f"left the speed range [{rpm_min:g}, {rpm_max:g}] rpm"
+    if period > 20 * h.period:
+        return f"period {period:.4g} s > 20 x the Hopf period: approaching a homoclinic orbit"
+    return ""
+
+
+def _swing_parameter(cfg: Config, op: dyn.OrbitPoint) -> float:
+    """Ball 1's offset from its balanced angle at the orbit's phase point (deg)."""
+    rotor = Rotor.of(cfg, op.mu)
+    b1 = rotor.balls[0]
+    return math.degrees(op.orbit.x0[b1] - balanced_angle(cfg, op.mu, b1))
+
+
+def _continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn.OrbitPoint, rpm_min: float,
+                        rpm_max: float, max_points: int, progress=None, min_fraction: float = 1 / 32):
+    """Secant pseudo-arclength continuation from two orbits; unknowns nodes, T and the speed,
+    with the phase condition ball-1 rate = 0 at the first node."""
+    rotor = Rotor.of(cfg, second.mu)
+    sc = rotor.field.scales
+    rate = rotor.balls[0] + rotor.model.n_dof
+    row = np.zeros(rotor.field.n)
+    row[rate] = 1.0
+    phase = [dyn.Condition(row, lambda _rpm: 0.0)]
+    family = lambda rpm: Rotor.of(cfg, rpm).field
+    out = []
+    a, b = first, second
+    ds0 = None
+    frac = 1.0
+    while len(out) < max_points:
+        m = segments_for(b.orbit)
+        pa = a.orbit if a.orbit.segments == m else _resampled(cfg, a, m)
+        pb = b.orbit if b.orbit.segments == m else _resampled(cfg, b, m)
+        za, zb = dyn.orbit_vector(pa, a.mu, sc), dyn.orbit_vector(pb, b.mu, sc)
+        chord = zb - za
+        ds = float(np.linalg.norm(chord))
+        ds0 = ds0 or ds
+        tau = chord / ds
+        try:
+            op = dyn.shoot_arclength(family, pb.points + frac * (pb.points - pa.points), pb.period + frac * (pb.period - pa.period),
+                                     b.mu + frac * (b.mu - a.mu), phase, tau, zb + frac * chord, tol=ORBIT_TOL,
+                                     rtol=ORBIT_RTOL, d_mu=0.05)
+        except dyn.ShootingError as e:
+            frac /= 2
+            if frac < min_fraction:
+                return out, f"corrector failed with the step at 1/32 of the last chord ({e}) near {b.mu:.1f} rpm"
+            continue
+        s = summarize(Rotor.of(cfg, op.mu), op.orbit)
+        out.append((op, s))
+        if progress:
+            progress(s)
+        stop = _stop_reason(op.mu, s.period, rpm_min, rpm_max, h)
+        if stop:
+            return out, stop
+        a, b = b, op
+        frac = min(1.0, frac * 1.5)
+    return out, f"stopped after {max_points} orbits"
+
+
+def _resampled(cfg: Config, op: dyn.OrbitPoint, m: int) -> dyn.PeriodicOrbit:
+    """The orbit with its nodes at m equal intervals (its multipliers unchanged)."""
+    import dataclasses
+
+    nodes = dyn.resample_nodes(Rotor.of(cfg, op.mu).field, op.orbit, m, ORBIT_RTOL)
+    return dataclasses.replace(op.orbit, points=nodes, segments=m)
+
+
+def end_diagnostics(pts: list[OrbitSummary], amps: list[float], h: Hopf) -> str:
+    """What the last orbits say about how the branch ends: the slope of speed against swing
+    (-> 0 at a fold in speed), the period against the Hopf period (-> infinity at a
+    homoclinic end) and the nontrivial multiplier nearest 1 (-> 1 at a fold)."""
+    a, b = pts[-2], pts[-1]
+    slope = (b.rpm - a.rpm) / (amps[-1] - amps[-2]) if amps[-1] != amps[-2] else math.nan
+    near = b.orbit.nontrivial[int(np.argmin(np.abs(b.orbit.nontrivial - 1.0)))]
+    return (f"last orbit {b.rpm:.1f} rpm, d(rpm)/d(swing) {slope:.3g} rpm/deg, period {b.period / h.period:.2f} x the "
+            f"Hopf period, nontrivial multiplier nearest 1: {near.real:.4g}{near.imag:+.3g}i, largest "
+            f"{np.max(np.abs(b.multipliers)):.4g}")
 
 
 def _locate_change(cfg: Config, h: Hopf, before, after, stable_after: bool, iterations: int = 5) -> dict:
@@ -342,18 +448,28 @@ def _locate_change(cfg: Config, h: Hopf, before, after, stable_after: bool, iter
             "crossing": kind, "multiplier_angle_rad": arg}
 
 
-def _branch_point(cfg: Config, h: Hopf, amplitude_deg: float, prev) -> dyn.OrbitPoint:
+def _branch_point(cfg: Config, h: Hopf, amplitude_deg: float, prev, prev2=None) -> dyn.OrbitPoint:
+    """The orbit of swing ``amplitude_deg`` from the last one (and a secant through the one
+    before it, when both have the same shooting segments)."""
     if prev is None:
         return hopf_branch_start(cfg, h, amplitude_deg)
     op, a0 = prev
     rotor = Rotor.of(cfg, op.mu)
     b1 = rotor.balls[0]
     rate = b1 + rotor.model.n_dof
-    x0 = op.orbit.x0.copy()
-    x0[b1] += math.radians(amplitude_deg - a0)
+    m = segments_for(op.orbit)
+    P = op.orbit.points if op.orbit.segments == m else dyn.resample_nodes(rotor.field, op.orbit, m, ORBIT_RTOL)
+    T, mu = op.orbit.period, op.mu
+    if prev2 is not None and prev2[0].orbit.segments == op.orbit.segments == m and prev2[1] != a0:
+        o2, a2 = prev2
+        w = (amplitude_deg - a0) / (a0 - a2)
+        P, T, mu = P + w * (P - o2.orbit.points), T + w * (T - o2.orbit.period), mu + w * (mu - o2.mu)
+    else:
+        P = P.copy()
+        P[0, b1] += math.radians(amplitude_deg - a0)
     pinned = {rate: lambda rpm: 0.0, b1: lambda rpm: balanced_angle(cfg, rpm, b1) + math.radians(amplitude_deg)}
-    return dyn.shoot_in_parameter(lambda rpm: Rotor.of(cfg, rpm).field, x0, op.orbit.period, op.mu, pinned,
-                                  tol=ORBIT_TOL, rtol=ORBIT_RTOL, d_mu=0.05, segments=segments_for(op.orbit))
+    return dyn.shoot_in_parameter(lambda rpm: Rotor.of(cfg, rpm).field, P[0], T, mu, pinned,
+                                  tol=ORBIT_TOL, rtol=ORBIT_RTOL, d_mu=0.05, segments=m, nodes=P)
 
 
 def segments_for(orbit: dyn.PeriodicOrbit, growth: float = 10.0) -> int:
@@ -367,7 +483,8 @@ def orbit_from_run(rotor: Rotor, lr: LongRun, segments: int = 1) -> dyn.Periodic
     """Shoot from a settled run whose motion is periodic: the guess is the last section
     point, the period the time between its returns, the winding from the angles then."""
     vf = rotor.field
-    tc, xc = dyn.section(lr.t, lr.x, rotor.balls[0], 0.0, angle=True)
+    index, angle, direction = section_of(rotor, lr.t, lr.x)
+    tc, xc = dyn.section(lr.t, lr.x, index, 0.0, direction, angle)
     p = max(1, lr.motion.distinct)
     if len(tc) < p + 1:
         raise dyn.ShootingError("too few section crossings in the run to guess a period", math.nan)

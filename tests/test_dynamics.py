@@ -163,3 +163,33 @@ def test_section_through_an_angle_counts_turns():
     np.testing.assert_allclose(np.mod(xc[:, 0] + 1e-9, 2 * np.pi), 1e-9, atol=1e-6)
     np.testing.assert_allclose(tc, [(1 + 2 * np.pi * k) / 3 for k in range(5)], rtol=1e-9)
     assert len(dyn.section(t, x, 0, 0.0, direction=1, angle=True)[0]) == 0
+
+
+def test_pseudo_arclength_follows_a_family_and_agrees_with_fixed_parameter_shooting():
+    family = lambda mu: van_der_pol(mu)
+    vf = family(1.0)
+    row = np.array([0.0, 1.0])  # phase: y(0) = 0
+    conds = [dyn.Condition(row, lambda _mu: 0.0)]
+    a = dyn.shoot(vf, [2.0, 0.0], 6.6, tol=1e-9)
+    b = dyn.shoot(family(1.05), a.x0, a.period, tol=1e-9)
+    # fixed-parameter shooting uses a tilted phase plane: bring both onto y(0) = 0 first
+    pts = []
+    for mu, orb in ((1.0, a), (1.05, b)):
+        t = np.linspace(0.0, 1.5 * orb.period, 6001)
+        x = dyn.flow(family(mu), orb.x0, t)[0]
+        tc, xc = dyn.section(t, x, 1, 0.0, direction=-1)
+        pts.append(dyn.OrbitPoint(dyn.shoot(family(mu), xc[0], orb.period, tol=1e-9), mu))
+    sc = vf.scales
+    for _ in range(4):
+        za, zb = (dyn.orbit_vector(p.orbit, p.mu, sc) for p in pts[-2:])
+        tau = (zb - za) / np.linalg.norm(zb - za)
+        nxt = dyn.shoot_arclength(family, pts[-1].orbit.points + (pts[-1].orbit.points - pts[-2].orbit.points),
+                                  2 * pts[-1].orbit.period - pts[-2].orbit.period, 2 * pts[-1].mu - pts[-2].mu,
+                                  conds, tau, 2 * zb - za, tol=1e-9, d_mu=1e-6)
+        pts.append(nxt)
+    mus = [p.mu for p in pts]
+    assert all(np.diff(mus) > 0) and mus[-1] > 1.2
+    last = pts[-1]
+    check = dyn.shoot(family(last.mu), last.orbit.x0, last.orbit.period, tol=1e-9)
+    assert check.period == pytest.approx(last.orbit.period, rel=1e-8)
+    assert last.orbit.trivial_error < 1e-6

@@ -92,7 +92,7 @@ def test_long_run_statistics_and_classification(one):
 def test_stable_balanced_rotor_is_a_fixed_point(one):
     rotor = r2.Rotor.of(one, 12000.0)
     x0 = r2.start_state(rotor, kick_deg=(0.5, -0.5))
-    lr = r2.long_run(rotor, x0, settle=8.0, run=0.5, lyapunov_s=0.1)
+    lr = r2.long_run(rotor, x0, settle=3.0, run=3.0, lyapunov_s=0.1)  # the speed decays 6x over the run
     assert lr.motion.kind == "fixed point", lr.motion.reason
     assert lr.mean_load < 1.0
 
@@ -119,7 +119,7 @@ def test_limit_cycle_command_json(tmp_path):
     d = json.loads(out.stdout)
     for k in ("motion", "mean_bearing_load_N", "mean_bearing_load_ci_N", "peak_bearing_load_N", "ball_rate_rev_s"):
         assert k in d
-    assert d["motion"] in ("fixed point", "periodic", "quasi-periodic", "chaotic")
+    assert d["motion"] in ("fixed point", "periodic", "quasi-periodic", "chaotic", "unsettled")
 
 
 @pytest.mark.parametrize("args", [

@@ -869,3 +869,12 @@ def test_sweep_not_converged_exits_3(crippled_newton, capsys):
                                  "--branch", "balanced", "--executor", "serial", "--json"])
     check_contract(rc, out, err, json_mode=True)
     assert rc == 3 and _has_false_converged(json.loads(out))
+
+
+def test_min_damping_without_balls_is_a_user_error(tmp_path):
+    """Found by the fuzz run: analysis.BadRequest escaped as a traceback."""
+    cfg = tmp_path / "balls0.toml"
+    cfg.write_text("[autobalancer]\nballs = 0\n")
+    (tmp_path / "work").mkdir()
+    rc, out, err = run_inproc(["min-damping", "--config", str(cfg), "--rpm", "15000", "--json"], tmp_path / "work")
+    assert rc == 2 and out == "" and "two balls" in err and "Traceback" not in err
