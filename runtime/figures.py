@@ -302,15 +302,15 @@ def basin_map(result: dict, path) -> Path:
 
 def orbit_branch(table_ab: dict, branch: list[dict], hopf_rpm: float | None, motions: list[dict], path) -> Path:
     """The periodic-orbit branch and the long-run means over the fixed-point branches (Figs. 8-10)."""
-    fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 8.5), sharex=True, gridspec_kw={"height_ratios": [1.3, 1]})
     ax = axes[0]
-    _plot_branches(ax, table_ab, "load", ylog=True, transform=lambda v: np.maximum(v, 1e-6))
+    _plot_branches(ax, table_ab, "load", ylog=True, transform=lambda v: np.maximum(v, 0.1))
     if branch:
         r = [b["rpm"] for b in branch]
         st = np.array([b["stable"] for b in branch])
         pk = np.array([b["peak_bearing_load_N"] for b in branch])
-        ax.plot(r, np.where(st, pk, np.nan), "-", color="tab:cyan", lw=2, label="periodic orbit, peak load (stable)")
-        ax.plot(r, np.where(~st, pk, np.nan), ":", color="tab:cyan", lw=2, label="periodic orbit, peak load (unstable)")
+        ax.plot(r, np.where(st, pk, np.nan), "-o", color="tab:cyan", lw=2, ms=3, label="periodic orbit, peak load (stable)")
+        ax.plot(r, np.where(~st, pk, np.nan), ":x", color="tab:cyan", lw=2, ms=4, label="periodic orbit, peak load (unstable)")
     if motions:
         r = [m["rpm"] for m in motions]
         ax.errorbar(r, [m["mean_bearing_load_N"] for m in motions], yerr=[m["mean_bearing_load_ci_N"] for m in motions],
@@ -318,9 +318,9 @@ def orbit_branch(table_ab: dict, branch: list[dict], hopf_rpm: float | None, mot
         ax.plot(r, [m["peak_bearing_load_N"] for m in motions], "v", color="tab:orange", ms=4, label="long run: peak load")
     if hopf_rpm:
         ax.axvline(hopf_rpm, color="k", ls="--", lw=0.8, label=f"Hopf point {hopf_rpm:.0f} rpm")
-    ax.set_ylabel("bearing load (N), floor 1e-6")
+    ax.set_ylabel("bearing load (N), floor 0.1 N")
     ax.set_title("Region II: fixed points, the orbit born at the Hopf point, and the long-run motion")
-    ax.legend(loc="lower left", fontsize=7, ncol=2)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.04), fontsize=7, ncol=3, frameon=False)
     ax = axes[1]
     if motions:
         kinds = sorted(set(m["motion"] for m in motions))

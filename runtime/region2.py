@@ -288,7 +288,7 @@ def crossing_kind(multipliers_unstable_side: np.ndarray, trivial_index: int | No
 
 
 def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = math.inf, amplitude_max_deg: float = 170.0,
-                       first_deg: float = 1.0, step_deg: float = 2.0, min_step_deg: float = 0.05,
+                       first_deg: float = 1.0, step_deg: float = 2.0, min_step_deg: float = 0.5,
                        max_points: int = 60, arclength_points: int = 40, progress=None) -> Branch:
     """Follow the orbit born at the Hopf point with ball 1's swing as the continuation
     parameter (a fold in speed is then a regular point) and the speed as an unknown.
