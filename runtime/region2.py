@@ -344,7 +344,7 @@ def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = ma
             amps.append(_swing_parameter(cfg, op))
         end = f"{end}; then by pseudo-arclength: {end2}"
     if len(pts) >= 2:
-        end += "; " + end_diagnostics(pts, amps, h)
+        end += "; " + end_diagnostics(cfg, pts, amps, h)
     return Branch(pts, amps, end, h, changes)
 
 
@@ -416,16 +416,39 @@ def _resampled(cfg: Config, op: dyn.OrbitPoint, m: int) -> dyn.PeriodicOrbit:
     return dataclasses.replace(op.orbit, points=nodes, segments=m)
 
 
-def end_diagnostics(pts: list[OrbitSummary], amps: list[float], h: Hopf) -> str:
+def end_diagnostics(cfg: Config, pts: list[OrbitSummary], amps: list[float], h: Hopf) -> str:
     """What the last orbits say about how the branch ends: the slope of speed against swing
     (-> 0 at a fold in speed), the period against the Hopf period (-> infinity at a
-    homoclinic end) and the nontrivial multiplier nearest 1 (-> 1 at a fold)."""
+    homoclinic end, where the orbit passes ever closer to a saddle), the nontrivial
+    multiplier nearest 1 (-> 1 at a fold) and the fixed point the last orbit passes nearest."""
     a, b = pts[-2], pts[-1]
     slope = (b.rpm - a.rpm) / (amps[-1] - amps[-2]) if amps[-1] != amps[-2] else math.nan
     near = b.orbit.nontrivial[int(np.argmin(np.abs(b.orbit.nontrivial - 1.0)))]
-    return (f"last orbit {b.rpm:.1f} rpm, d(rpm)/d(swing) {slope:.3g} rpm/deg, period {b.period / h.period:.2f} x the "
+    text = (f"last orbit {b.rpm:.1f} rpm, d(rpm)/d(swing) {slope:.3g} rpm/deg, period {b.period / h.period:.2f} x the "
             f"Hopf period, nontrivial multiplier nearest 1: {near.real:.4g}{near.imag:+.3g}i, largest "
             f"{np.max(np.abs(b.multipliers)):.4g}")
+    name, dist = nearest_fixed_point(cfg, b)
+    if name:
+        text += f"; it passes within {dist:.3g} (x / scale) of the {name} fixed point"
+    return text
+
+
+def nearest_fixed_point(cfg: Config, s: OrbitSummary) -> tuple[str | None, float]:
+    """(branch, smallest scaled distance) of the fixed point an orbit passes nearest (balls interchangeable)."""
+    rotor = Rotor.of(cfg, s.rpm)
+    _, xs = dyn.orbit_samples(rotor.field, s.orbit, 800, rtol=ORBIT_RTOL)
+    sc, b = rotor.field.scales, rotor.balls
+    best = (None, math.inf)
+    for e in eqm.equilibria(rotor.model, rotor.p, "all"):
+        if e.q is None or not e.converged:
+            continue
+        for y in relabelled(np.concatenate([e.q, np.zeros_like(e.q)]), b):
+            d = (xs - y) / sc
+            d[:, b] = np.angle(np.exp(1j * (xs[:, b] - y[b])))
+            dist = float(np.min(np.max(np.abs(d), axis=1)))
+            if dist < best[1]:
+                best = (e.branch, dist)
+    return best
 
 
 def _locate_change(cfg: Config, h: Hopf, before, after, stable_after: bool, iterations: int = 5) -> dict:
@@ -573,18 +596,21 @@ class Attractor:
 def stable_fixed_points(rotor: Rotor) -> list[Attractor]:
     """The stable fixed points at this speed, each also with its balls relabelled: the balls
     are identical, so a state and its ball permutation are the same configuration."""
-    from itertools import permutations
-
-    b = rotor.balls
     out = []
     for e in eqm.equilibria(rotor.model, rotor.p, "all"):
         if e.q is not None and e.converged and e.stability is not None and e.stability.stable:
-            x = np.concatenate([e.q, np.zeros_like(e.q)])
-            for perm in permutations(range(len(b))):
-                y = x.copy()
-                y[b] = x[[b[k] for k in perm]]
-                out.append(Attractor(e.branch, y))
+            out += [Attractor(e.branch, y) for y in relabelled(np.concatenate([e.q, np.zeros_like(e.q)]), rotor.balls)]
     return out
+
+
+def relabelled(x: np.ndarray, balls: list[int]):
+    """The state x with its (identical) balls in every order."""
+    from itertools import permutations
+
+    for perm in permutations(range(len(balls))):
+        y = x.copy()
+        y[balls] = x[[balls[k] for k in perm]]
+        yield y
 
 
 #: basin labels beyond the fixed points' branch names
