@@ -313,7 +313,7 @@ def scale_64x5() -> dict:
 def region2_timings(repeats: int = 3, basin_points: int = 8) -> dict:
     """Periodic orbits and basins on the paper's case (blade 3 lost, c_b = 0.02).
 
-    - the stable orbit just below the Hopf point, from a settled simulation (settle + shoot);
+    - the stable orbit just below the Hopf point, from the Hopf eigenvector (speed unknown);
     - the unstable orbit at 7500 rpm by fixed-speed multiple shooting, its guess from the
       Hopf branch (no orbit attracts there, so no simulation settles onto one);
     - basin points (3 s settle + 1 s window each), serial against the process pool.
@@ -324,17 +324,9 @@ def region2_timings(repeats: int = 3, basin_points: int = 8) -> dict:
 
     one = paper_config().replace(blades__missing=[3])
     h = r2.hopf(one, 9000.0, 9500.0)
+    stable = alternate({"hopf": lambda: r2.hopf_branch_start(one, h, 3.0)}, repeats)["hopf"]
     near = r2.hopf_branch_start(one, h, 3.0)
-    rotor = r2.Rotor.of(one, float(near.mu))
-
-    def settled_orbit():
-        x0 = r2.start_state(rotor, kick_deg=(2.0, -2.0))
-        lr = r2.long_run(rotor, x0, settle=1.0, run=0.2, lyapunov_s=0.05)
-        tc, xc = dyn.section(lr.t, lr.x, rotor.balls[0] + rotor.model.n_dof, 0.0, direction=-1)
-        return dyn.shoot(rotor.field, xc[-2], float(tc[-1] - tc[-2]), tol=r2.ORBIT_TOL, rtol=r2.ORBIT_RTOL)
-
-    stable = alternate({"settled": settled_orbit}, repeats)["settled"]
-    orb = settled_orbit()
+    orb = near.orbit
     br = r2.continue_from_hopf(one, h, 7500.0, max_points=40)
     guess = min(br.points, key=lambda s: abs(s.rpm - 7500.0))
     r75 = r2.Rotor.of(one, 7500.0)
@@ -386,6 +378,10 @@ def render(r: dict) -> str:
            f"Python {m['python']}, casadi {m['casadi']}, sympy {m['sympy']}, numpy {m['numpy']}, scipy {m['scipy']}; "
            f"{m['compiler']}. Timings are min / median / max of repeats; every ratio is of medians measured "
            "side by side in this run (A and B alternated).", ""]
+    if r.get("rerun"):
+        out += [f"Sections run again on their own with `--only` after the full run (same machine; each ratio still "
+                f"comes from one run): {', '.join(r['rerun'])}; dates: "
+                + ", ".join(f"{k} {v}" for k, v in sorted(r.get('dates', {}).items())) + ".", ""]
     if "derive" in r:
         both = [d for d in r["derive"] if d["blades"] == 8 and d["modes"] == 3]
         if both:
@@ -451,9 +447,11 @@ def render(r: dict) -> str:
         g = r["region2"]
         full = 24 * 24
         out += ["## Region II: periodic orbits and basins (blade 3 lost, c_b = 0.02)", "",
-                f"- the stable orbit at {g['stable_rpm']:.1f} rpm (Hopf point {g['hopf_rpm']:.1f} rpm), from a settled "
-                f"simulation (1.2 s simulated + single shooting): **{_s(g['stable_orbit'])} s**; T = {g['stable_period'] * 1e3:.3f} ms, "
-                f"trivial multiplier within {g['stable_trivial']:.1e} of 1",
+                f"- the stable orbit at {g['stable_rpm']:.1f} rpm (Hopf point {g['hopf_rpm']:.1f} rpm), from the Hopf "
+                f"eigenvector with the speed unknown (ball 1 swing 3 deg, single shooting): **{_s(g['stable_orbit'])} s**; "
+                f"T = {g['stable_period'] * 1e3:.3f} ms, trivial multiplier within {g['stable_trivial']:.1e} of 1. "
+                "(Fixed-speed shooting from a settled run stalls here: the amplitude multiplier is 0.998, so the run "
+                "settles over tens of seconds and the Newton matrix is nearly singular.)",
                 f"- the unstable orbit at 7500 rpm ({g['orbit_7500_segments']} shooting segments, guess from the Hopf "
                 f"branch): **{_s(g['orbit_7500'])} s**; T = {g['orbit_7500_period'] * 1e3:.3f} ms, largest multiplier "
                 f"{g['orbit_7500_max_multiplier']:.1f}, trivial within {g['orbit_7500_trivial']:.1e}. At 7500 rpm no orbit "
@@ -472,7 +470,14 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer repeats and sizes")
     ap.add_argument("--only", nargs="*", help="sections: derive generate eval table3 sweep scale region2; the "
                     "others are kept from the existing BENCHMARKS.json")
+    ap.add_argument("--render-only", action="store_true", help="rewrite the .md from the existing .json")
     args = ap.parse_args(argv)
+    if args.render_only:
+        r = json.loads(Path(args.out).with_suffix(".json").read_text())
+        from ..derive.keys import atomic_write
+
+        atomic_write(Path(args.out), render(r) + "\n")
+        return 0
     sections = args.only or ["derive", "generate", "eval", "table3", "sweep", "scale", "region2"]
     rep = 2 if args.quick else 3
     r = {"machine": machine()}
@@ -481,6 +486,7 @@ def main(argv=None) -> int:
         kept = json.loads(previous.read_text())
         r.update({k: v for k, v in kept.items() if k not in args.only and k != "machine"})
         r["dates"] = kept.get("dates", {})
+        r["rerun"] = sorted(set(kept.get("rerun", [])) | set(args.only))
     r.setdefault("dates", {})
     steps = {
         "derive": lambda: derivation_times(blades=(8, 16) if args.quick else (8, 16, 32, 64), repeats=1 if args.quick else 2),
