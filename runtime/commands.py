@@ -252,17 +252,16 @@ def _positive(value: float, name: str, lo: float, hi: float) -> float:
     return float(value)
 
 
-def _needs_two_balls(cfg, what: str) -> None:
+def _needs_balls(cfg, what: str) -> None:
     if cfg.structure.n_balls == 0:
         raise UserError(f"{what} needs an autobalancer: set [autobalancer] balls > 0")
 
 
 def cmd_limit_cycle(args) -> int:
     from . import region2 as r2
-    from .dynamics import ShootingError
 
     cfg = _config(args.config)
-    _needs_two_balls(cfg, "limit-cycle")
+    _needs_balls(cfg, "limit-cycle")
     settle = _positive(args.settle, "--settle", 0.0, 1e3)
     run = _positive(args.run, "--run", 0.05, 1e3)
     lyap = _positive(args.lyapunov, "--lyapunov", 0.01, 1e3)
@@ -348,7 +347,8 @@ def cmd_basins(args) -> int:
         raise UserError("--grid must lie in 1..200")
     settle = _positive(args.settle, "--settle", 0.01, 1e3)
     window = _positive(args.window, "--window", 0.01, 1e3)
-    out = _writable_dir(Path(args.plot).parent, "--plot") if args.plot else None
+    if args.plot:
+        _writable_dir(Path(args.plot).parent, "--plot")
     result = r2.basins(cfg, rpm, args.grid, settle, window, args.executor, args.scheduler,
                        progress=not args.json or sys.stderr.isatty())
     if args.plot:

@@ -15,6 +15,9 @@ answers are known (van der Pol, Lorenz).
   search on the scaled residual.  The monodromy matrix is the product of the segments'
   state-transition matrices from the variational equations, never finite differences
   of trajectories.  Angles may advance by whole turns over a period ("winding").
+- ``shoot_in_parameter`` (two components pinned, the parameter free: the start of a
+  branch at a Hopf point) and ``shoot_arclength`` (secant pseudo-arclength) follow
+  orbits through a family x' = f(x; mu) on the same Newton core.
 - ``lyapunov`` estimates the largest Lyapunov exponent (Benettin: one tangent vector,
   renormalised at fixed intervals; the exponent is the regression slope of the
   accumulated log-growth, which removes the bounded transient).

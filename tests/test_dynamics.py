@@ -112,9 +112,7 @@ def test_circulating_orbit_with_winding():
     orb = dyn.shoot(vf, xc[0], T0, winding=dyn.winding_of(vf, xc[0], xc[1]))
     assert orb.winding == (1,)
     assert orb.trivial_error < 1e-6
-    # the period is the integral of d(theta) / theta_dot over one turn
-    ts, xs = dyn.orbit_samples(vf, orb, 2000)
-    assert orb.period == pytest.approx(T0, rel=1e-4)
+    assert orb.period == pytest.approx(T0, rel=1e-4)  # the settled run's return time
     assert orb.stable()
     with pytest.raises(dyn.ShootingError):
         dyn.shoot(vf, xc[0], T0, winding=(0,), max_iter=5)  # no orbit that closes without a turn here
@@ -157,7 +155,6 @@ def test_classify_chaotic_lorenz():
 def test_section_through_an_angle_counts_turns():
     t = np.linspace(0, 10, 1001)
     x = np.column_stack([1.0 - 3.0 * t, np.zeros_like(t)])  # from 1 to -29 rad: through 0, -2 pi, ..., -8 pi
-    vf = dyn.VectorField(lambda x: x, lambda x: np.eye(2), 2, angles=(0,))
     tc, xc = dyn.section(t, x, 0, 0.0, angle=True)
     assert len(tc) == 5
     np.testing.assert_allclose(np.mod(xc[:, 0] + 1e-9, 2 * np.pi), 1e-9, atol=1e-6)

@@ -2,7 +2,6 @@
 balanced branch, the orbit born there, long-run statistics, basins and the commands."""
 
 import json
-import math
 import subprocess
 import sys
 from pathlib import Path
