@@ -317,7 +317,8 @@ def cmd_limit_cycle(args) -> int:
                         "branch": [dict(s.as_dict(), swing_parameter_deg=amp) for s, amp in zip(br.points, br.amplitudes_deg)],
                         "stability_changes": br.stability_changes, "end": br.end})
     if args.motion:
-        payload["points"] = r2.analyse_speeds(cfg, rpms, settle, run, lyap, args.executor, args.scheduler)
+        payload["points"] = r2.analyse_speeds(cfg, rpms, settle, run, lyap, args.executor, args.scheduler,
+                                              progress=not args.json or sys.stderr.isatty())
     payload["converged"] = True
     lines = [f"Hopf point of the balanced branch: {h.rpm:.2f} rpm, period {h.period:.5g} s" if h else payload["end"]]
     for s in payload["branch"]:

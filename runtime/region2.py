@@ -559,11 +559,12 @@ def _speed_piece(piece):
 
 
 def analyse_speeds(cfg: Config, rpms, settle: float = SETTLE_S, run: float = RUN_S, lyapunov_s: float = LYAPUNOV_S,
-                   executor: str = "process", scheduler: str | None = None) -> list[dict]:
+                   executor: str = "process", scheduler: str | None = None, progress: bool = False) -> list[dict]:
+    """``analyse_speed`` at each speed, through the executor (one speed per piece)."""
     from .executor import run_pieces
 
     return run_pieces(_speed_piece, [(cfg, float(r), settle, run, lyapunov_s) for r in rpms], executor, scheduler,
-                      progress="long runs")
+                      progress="long runs" if progress else None)
 
 
 def find_hopf(cfg: Config, rpms) -> Hopf | None:

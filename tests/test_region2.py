@@ -147,7 +147,8 @@ def test_limit_cycle_branch_command(tmp_path):
     stability located and named."""
     cfg = tmp_path / "c.toml"
     cfg.write_text("[blades]\nmissing = [3]\n")
-    out = _cli("limit-cycle", "--config", str(cfg), "--rpm-from", "9120", "--rpm-to", "9300", "--steps", "4", "--json")
+    out = _cli("limit-cycle", "--config", str(cfg), "--rpm-from", "9120", "--rpm-to", "9300", "--steps", "4",
+               "--motion", "--settle", "0.2", "--run", "0.2", "--lyapunov", "0.05", "--json")
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)
     assert 9150 < d["hopf"]["rpm"] < 9250
@@ -159,3 +160,5 @@ def test_limit_cycle_branch_command(tmp_path):
     assert change["becomes"] == "unstable" and rows[0]["rpm"] > change["rpm"] > rows[-1]["rpm"]
     assert "multiplier" in change["crossing"] or "pair" in change["crossing"]
     assert "left the speed range" in d["end"]
+    assert [p["rpm"] for p in d["points"]] == pytest.approx([9120, 9180, 9240, 9300])
+    assert all(p["motion"] in ("fixed point", "periodic", "quasi-periodic", "chaotic", "unsettled") for p in d["points"])
