@@ -131,9 +131,7 @@ def long_run(rotor: Rotor, x0=None, settle: float = SETTLE_S, run: float = RUN_S
     load, tips = rotor.loads(xs)
     index, angle, direction = section_of(rotor, t, xs)
     motion = dyn.classify(vf, t, xs, index, 0.0, angle=angle, direction=direction)
-    if motion.reason.startswith("at rest"):
-        lyap = None
-    else:
+    if motion.speed >= dyn.FIXED_POINT_SPEED:  # not at rest: the exponent decides
         interval = min(max(motion.return_time, 0.005), 0.05) if math.isfinite(motion.return_time) else 0.01
         lyap = dyn.lyapunov(vf, xs[-1], lyapunov_s, interval, rtol=rtol)
         motion = dyn.classify(vf, t, xs, index, 0.0, angle=angle, lyap=lyap, direction=direction)
