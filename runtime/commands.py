@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 
 from . import analysis
-from .analysis import BadRequest
 from .cli import NumericalFailure, UserError, _config, _print_json
 
 BRANCHES = ("balanced", "merged", "opposed", "all", "none")
@@ -69,10 +68,7 @@ def _check_converged(result_solutions, where: str, payload: dict):
 def cmd_equilibrium(args) -> int:
     cfg = _config(args.config)
     rpm = _rpm(args.rpm)
-    try:
-        result = analysis.equilibrium_set(cfg, rpm, args.branch)
-    except BadRequest as e:
-        raise UserError(str(e)) from None
+    result = analysis.equilibrium_set(cfg, rpm, args.branch)  # BadRequest: exit 2 in cli.main
     _check_converged(result["solutions"], f"equilibrium at {rpm:g} rpm", result)
     lines = [f"{rpm:g} rpm"]
     for s in result["solutions"]:
@@ -93,8 +89,6 @@ def cmd_modes(args) -> int:
     rpm = _rpm(args.rpm)
     try:
         result = analysis.modes(cfg, rpm)
-    except BadRequest as e:
-        raise UserError(str(e)) from None
     except analysis.EquilibriumFailure as e:
         raise NumericalFailure(str(e), {"rpm": rpm, "converged": False}) from None
     text = f"{rpm:g} rpm, about the {result['equilibrium']} equilibrium: " + ", ".join(
@@ -134,22 +128,19 @@ def cmd_sweep(args) -> int:
         raise UserError("--steps must lie in 1..100000")
     rpms = list(np.linspace(a, b, args.steps)) if args.steps > 1 else [a]
     ends = None
-    try:
-        if args.continuation:
-            from .continuation import branches
+    if args.continuation:
+        from .continuation import branches
 
-            conts = branches(cfg, rpms, executor=args.executor)
-            if args.branch not in ("all", "none"):
-                conts = [c for c in conts if c["branch"] == args.branch]
-            points = [{"rpm": float(r), "solutions": [], "absent": []} for r in rpms]
-            for c in conts:
-                for r, s in zip(c["rpm"], c["solutions"]):
-                    points[[float(x) for x in rpms].index(r)]["solutions"].append(s)
-            ends = [{"branch": c["branch"], "ended_at_rpm": c["ended_at_rpm"], "reason": c["reason"]} for c in conts]
-        else:
-            points = sweep(cfg, rpms, args.branch, executor=args.executor, scheduler=args.scheduler, progress=True)
-    except BadRequest as e:
-        raise UserError(str(e)) from None
+        conts = branches(cfg, rpms, executor=args.executor)
+        if args.branch not in ("all", "none"):
+            conts = [c for c in conts if c["branch"] == args.branch]
+        points = [{"rpm": float(r), "solutions": [], "absent": []} for r in rpms]
+        for c in conts:
+            for r, s in zip(c["rpm"], c["solutions"]):
+                points[[float(x) for x in rpms].index(r)]["solutions"].append(s)
+        ends = [{"branch": c["branch"], "ended_at_rpm": c["ended_at_rpm"], "reason": c["reason"]} for c in conts]
+    else:
+        points = sweep(cfg, rpms, args.branch, executor=args.executor, scheduler=args.scheduler, progress=True)
     payload = {"points": points}
     if ends is not None:
         payload["branches"] = ends

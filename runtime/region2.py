@@ -167,23 +167,32 @@ class Hopf:
         return 2 * math.pi / abs(self.eigenvalue.imag)
 
 
-def _balanced_spectrum(cfg: Config, rpm: float):
-    rotor = Rotor.of(cfg, rpm)
-    e = rotor.equilibrium("balanced")
+def _balanced_state(cfg: Config, rpm: float) -> np.ndarray:
+    """The balanced equilibrium at ``rpm`` as a state (q, 0)."""
+    e = Rotor.of(cfg, rpm).equilibrium("balanced")
     if e is None:
         raise ValueError(f"no balanced equilibrium at {rpm:g} rpm")
-    x = np.concatenate([e.q, np.zeros_like(e.q)])
+    return np.concatenate([e.q, np.zeros_like(e.q)])
+
+
+def _balanced_spectrum(cfg: Config, rpm: float):
+    """(state, eigenvalues, eigenvectors) of the balanced equilibrium at ``rpm``."""
+    rotor = Rotor.of(cfg, rpm)
+    x = _balanced_state(cfg, rpm)
     ev, V = np.linalg.eig(rotor.model.rhs_jacobian(x, rotor.p))
     return x, ev, V
 
 
+def _growth(cfg: Config, rpm: float) -> float:
+    """Largest real part (1/s) of the balanced equilibrium's eigenvalues."""
+    return float(_balanced_spectrum(cfg, rpm)[1].real.max())
+
+
 def hopf(cfg: Config, rpm_lo: float, rpm_hi: float) -> Hopf:
     """The speed in [rpm_lo, rpm_hi] where the balanced branch's largest real part crosses 0."""
-    g = lambda r: float(_balanced_spectrum(cfg, r)[1].real.max())
-    glo, ghi = g(rpm_lo), g(rpm_hi)
-    if glo * ghi > 0:
+    if _growth(cfg, rpm_lo) * _growth(cfg, rpm_hi) > 0:
         raise ValueError(f"the balanced branch does not change stability between {rpm_lo:g} and {rpm_hi:g} rpm")
-    r = brentq(g, rpm_lo, rpm_hi, xtol=1e-6)
+    r = brentq(lambda rpm: _growth(cfg, rpm), rpm_lo, rpm_hi, xtol=1e-6)
     x, ev, V = _balanced_spectrum(cfg, r)
     k = int(np.argmax(ev.real + 1e-9 * (ev.imag > 0)))  # the critical pair, upper member
     if ev[k].imag < 0:
@@ -191,30 +200,36 @@ def hopf(cfg: Config, rpm_lo: float, rpm_hi: float) -> Hopf:
     return Hopf(r, complex(ev[k]), V[:, k], x)
 
 
-def hopf_guess(h: Hopf, amplitude_deg: float, balls: list[int]) -> tuple[np.ndarray, float]:
-    """(x0, T) on the linear cycle x_H + a Re(v e^{i w t}) with ball-angle amplitude ``amplitude_deg``."""
-    v = h.eigenvector / np.max(np.abs(h.eigenvector[balls]))
-    return h.x + math.radians(amplitude_deg) * v.real, h.period
-
-
 def hopf_branch_start(cfg: Config, h: Hopf, amplitude_deg: float, log=None) -> dyn.OrbitPoint:
     """The orbit born at the Hopf point with ball 1 swinging ``amplitude_deg`` about its
-    balanced angle; the speed is an unknown.  Phase: ball 1's rate is 0 at t = 0."""
-    rotor = Rotor.of(cfg, h.rpm)
-    b1 = rotor.balls[0]
-    rate = b1 + rotor.model.n_dof
-    family = lambda rpm: Rotor.of(cfg, rpm).field
-    ref = lambda rpm: balanced_angle(cfg, rpm, b1)
-    x0, T = hopf_guess(h, amplitude_deg, rotor.balls)
-    # rotate the linear cycle so that ball 1 is at its extreme (rate 0) at t = 0
+    balanced angle; the speed is an unknown.  Phase: ball 1's rate is 0 at t = 0.
+
+    The guess is the linear cycle x_H + a Re(v e^{i w t}) at t = 0, with v scaled so that
+    ball 1's component is real: ball 1 is then at its extreme (rate 0).
+    """
+    b1 = Rotor.of(cfg, h.rpm).balls[0]
     v = h.eigenvector / h.eigenvector[b1]
     x0 = h.x + math.radians(amplitude_deg) * v.real
-    pinned = {rate: lambda rpm: 0.0, b1: lambda rpm: ref(rpm) + math.radians(amplitude_deg)}
-    return dyn.shoot_in_parameter(family, x0, T, h.rpm, pinned, tol=ORBIT_TOL, rtol=ORBIT_RTOL, d_mu=0.05, log=log)
+    return dyn.shoot_in_parameter(_family(cfg), x0, h.period, h.rpm, _swing_pins(cfg, amplitude_deg), tol=ORBIT_TOL,
+                                  rtol=ORBIT_RTOL, d_mu=0.05, log=log)
+
+
+def _family(cfg: Config):
+    """The rotor's vector field as a function of the speed (rpm)."""
+    return lambda rpm: Rotor.of(cfg, rpm).field
+
+
+def _swing_pins(cfg: Config, amplitude_deg: float) -> dict:
+    """The two pinned components of an orbit on the swing-parametrised branch: ball 1's
+    rate is 0 (phase) and its angle is the balanced one + ``amplitude_deg`` (swing)."""
+    model = model_of(cfg.structure)
+    b1 = model.index("phi_b1")
+    return {b1 + model.n_dof: lambda rpm: 0.0,
+            b1: lambda rpm: balanced_angle(cfg, rpm, b1) + math.radians(amplitude_deg)}
 
 
 def balanced_angle(cfg: Config, rpm: float, index: int) -> float:
-    return float(_balanced_spectrum(cfg, rpm)[0][index])
+    return float(_balanced_state(cfg, rpm)[index])
 
 
 # -- periodic orbits: one speed, and the branch from the Hopf point --------------------------------------
@@ -248,7 +263,7 @@ class OrbitSummary:
 
 
 def summarize(rotor: Rotor, orbit: dyn.PeriodicOrbit, samples: int = 400) -> OrbitSummary:
-    t, xs = dyn.orbit_samples(rotor.field, orbit, samples, rtol=1e-9)
+    t, xs = dyn.orbit_samples(rotor.field, orbit, samples, rtol=ORBIT_RTOL)
     load, tips = rotor.loads(xs)
     b = rotor.balls
     if any(orbit.winding):
@@ -271,11 +286,10 @@ class Branch:
     stability_changes: list[dict] = field(default_factory=list)
 
 
-def crossing_kind(multipliers_unstable_side: np.ndarray, trivial_index: int | None = None) -> tuple[str, float]:
-    """How an orbit loses stability, from the nontrivial multiplier of largest modulus just past the change."""
-    mu = np.asarray(multipliers_unstable_side)
-    k = int(np.argmin(np.abs(mu - 1.0))) if trivial_index is None else trivial_index
-    rest = np.delete(mu, k)
+def crossing_kind(unstable: dyn.PeriodicOrbit) -> tuple[str, float]:
+    """How an orbit loses stability, from the nontrivial multiplier of largest modulus of
+    the orbit just past the change."""
+    rest = unstable.nontrivial
     m = rest[int(np.argmax(np.abs(rest)))]
     arg = float(np.angle(m))
     if abs(arg) < 0.02:
@@ -336,7 +350,7 @@ def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = ma
             if s.stable != pts[-1].stable:
                 changes.append({"rpm": 0.5 * (s.rpm + pts[-1].rpm), "rpm_bracket": sorted([s.rpm, pts[-1].rpm]),
                                 "becomes": "stable" if s.stable else "unstable",
-                                "crossing": crossing_kind((s if not s.stable else pts[-1]).multipliers)[0],
+                                "crossing": crossing_kind((s if not s.stable else pts[-1]).orbit)[0],
                                 "swing_deg": math.nan})
             pts.append(s)
             amps.append(_swing_parameter(cfg, op))
@@ -371,7 +385,7 @@ def _continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn
     row = np.zeros(rotor.field.n)
     row[rate] = 1.0
     phase = [dyn.Condition(row, lambda _rpm: 0.0)]
-    family = lambda rpm: Rotor.of(cfg, rpm).field
+    family = _family(cfg)
     out = []
     a, b = first, second
     ds0 = None
@@ -463,7 +477,7 @@ def _locate_change(cfg: Config, h: Hopf, before, after, stable_after: bool, iter
         else:
             lo = (op, mid_a)
     unstable = hi if not stable_after else lo
-    kind, arg = crossing_kind(unstable[0].orbit.multipliers)
+    kind, arg = crossing_kind(unstable[0].orbit)
     return {"rpm": 0.5 * (lo[0].mu + hi[0].mu), "swing_deg": 0.5 * (lo[1] + hi[1]),
             "rpm_bracket": sorted([lo[0].mu, hi[0].mu]), "becomes": "stable" if stable_after else "unstable",
             "crossing": kind, "multiplier_angle_rad": arg}
@@ -475,11 +489,9 @@ def _branch_point(cfg: Config, h: Hopf, amplitude_deg: float, prev, prev2=None) 
     if prev is None:
         return hopf_branch_start(cfg, h, amplitude_deg)
     op, a0 = prev
-    rotor = Rotor.of(cfg, op.mu)
-    b1 = rotor.balls[0]
-    rate = b1 + rotor.model.n_dof
+    b1 = Rotor.of(cfg, op.mu).balls[0]
     m = segments_for(op.orbit)
-    P = op.orbit.points if op.orbit.segments == m else dyn.resample_nodes(rotor.field, op.orbit, m, ORBIT_RTOL)
+    P = (op.orbit if op.orbit.segments == m else _resampled(cfg, op, m)).points
     T, mu = op.orbit.period, op.mu
     if prev2 is not None and prev2[0].orbit.segments == op.orbit.segments == m and prev2[1] != a0:
         o2, a2 = prev2
@@ -488,8 +500,7 @@ def _branch_point(cfg: Config, h: Hopf, amplitude_deg: float, prev, prev2=None) 
     else:
         P = P.copy()
         P[0, b1] += math.radians(amplitude_deg - a0)
-    pinned = {rate: lambda rpm: 0.0, b1: lambda rpm: balanced_angle(cfg, rpm, b1) + math.radians(amplitude_deg)}
-    return dyn.shoot_in_parameter(lambda rpm: Rotor.of(cfg, rpm).field, P[0], T, mu, pinned,
+    return dyn.shoot_in_parameter(_family(cfg), P[0], T, mu, _swing_pins(cfg, amplitude_deg),
                                   tol=ORBIT_TOL, rtol=ORBIT_RTOL, d_mu=0.05, segments=m, nodes=P)
 
 
@@ -571,7 +582,7 @@ def find_hopf(cfg: Config, rpms) -> Hopf | None:
     prev = None
     for r in rpms:
         try:
-            g = float(_balanced_spectrum(cfg, r)[1].real.max())
+            g = _growth(cfg, r)
         except ValueError:
             prev = None
             continue
