@@ -290,7 +290,7 @@ def cmd_limit_cycle(args) -> int:
     h = r2.find_hopf(cfg, rpms)
     payload = {"rpm_from": a, "rpm_to": b, "steps": args.steps}
     if h is None:
-        payload.update({"hopf": None, "branch": [], "stability_changes": [],
+        payload.update({"hopf": None, "branch": [], "stability_changes": [], "speed_folds": [],
                         "end": "no change of stability of the balanced branch in the range"})
     else:
         bar = None
@@ -306,7 +306,7 @@ def cmd_limit_cycle(args) -> int:
         payload.update({"hopf": {"rpm": h.rpm, "eigenvalue": [h.eigenvalue.real, h.eigenvalue.imag],
                                  "period_s": h.period},
                         "branch": [dict(s.as_dict(), swing_parameter_deg=amp) for s, amp in zip(br.points, br.amplitudes_deg)],
-                        "stability_changes": br.stability_changes, "end": br.end})
+                        "stability_changes": br.stability_changes, "speed_folds": br.speed_folds, "end": br.end})
     if args.motion:
         payload["points"] = r2.analyse_speeds(cfg, rpms, settle, run, lyap, args.executor, args.scheduler,
                                               progress=not args.json or sys.stderr.isatty())
@@ -318,6 +318,8 @@ def cmd_limit_cycle(args) -> int:
                      f"{'stable' if s['stable'] else 'unstable'}")
     for c in payload["stability_changes"]:
         lines.append(f"  becomes {c['becomes']} at {c['rpm']:.2f} rpm (swing {c['swing_deg']:.2f} deg): {c['crossing']}")
+    for f in payload["speed_folds"]:
+        lines.append(f"  the speed turns ({f['speed']}) at {f['rpm']:.2f} rpm, period {f['period_s']:.5g} s")
     if h:
         lines.append("branch end: " + payload["end"])
     for p in payload.get("points", []):

@@ -284,6 +284,19 @@ class Branch:
     end: str
     hopf: Hopf | None = None
     stability_changes: list[dict] = field(default_factory=list)
+    speed_folds: list[dict] = field(default_factory=list)
+
+
+def speed_folds(points: list[OrbitSummary]) -> list[dict]:
+    """Where the speed turns along a branch (a fold of periodic orbits: two orbits merge there),
+    with the period and the nontrivial multiplier nearest 1 at the turning orbit."""
+    out = []
+    for a, b, c in zip(points, points[1:], points[2:]):
+        if (b.rpm - a.rpm) * (c.rpm - b.rpm) < 0:
+            m = b.orbit.nontrivial[int(np.argmin(np.abs(b.orbit.nontrivial - 1.0)))]
+            out.append({"rpm": b.rpm, "period_s": b.period, "speed": "minimum" if b.rpm < a.rpm else "maximum",
+                        "multiplier_nearest_1": [float(m.real), float(m.imag)]})
+    return out
 
 
 def crossing_kind(unstable: dyn.PeriodicOrbit) -> tuple[str, float]:
@@ -301,7 +314,7 @@ def crossing_kind(unstable: dyn.PeriodicOrbit) -> tuple[str, float]:
 
 def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = math.inf, amplitude_max_deg: float = 170.0,
                        first_deg: float = 1.0, step_deg: float = 2.0, min_step_deg: float = 0.5,
-                       max_points: int = 60, arclength_points: int = 40, progress=None) -> Branch:
+                       max_points: int = 120, arclength_points: int = 120, progress=None) -> Branch:
     """Follow the orbit born at the Hopf point with ball 1's swing as the continuation
     parameter (a fold in speed is then a regular point) and the speed as an unknown.
 
@@ -345,7 +358,7 @@ def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = ma
     else:
         end = f"stopped after {max_points} orbits"
     if end.startswith("corrector failed") and prev2 is not None and arclength_points > 0:
-        more, end2 = _continue_arclength(cfg, h, prev2[0], prev[0], rpm_min, rpm_max, arclength_points, progress)
+        more, end2 = continue_arclength(cfg, h, prev2[0], prev[0], rpm_min, rpm_max, arclength_points, progress)
         for op, s in more:
             if s.stable != pts[-1].stable:
                 changes.append({"rpm": 0.5 * (s.rpm + pts[-1].rpm), "rpm_bracket": sorted([s.rpm, pts[-1].rpm]),
@@ -357,7 +370,7 @@ def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = ma
         end = f"{end}; then by pseudo-arclength: {end2}"
     if len(pts) >= 2:
         end += "; " + end_diagnostics(cfg, pts, amps, h)
-    return Branch(pts, amps, end, h, changes)
+    return Branch(pts, amps, end, h, changes, speed_folds(pts))
 
 
 def _stop_reason(rpm: float, period: float, rpm_min: float, rpm_max: float, h: Hopf) -> str:
@@ -375,10 +388,12 @@ def _swing_parameter(cfg: Config, op: dyn.OrbitPoint) -> float:
     return math.degrees(op.orbit.x0[b1] - balanced_angle(cfg, op.mu, b1))
 
 
-def _continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn.OrbitPoint, rpm_min: float,
+def continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn.OrbitPoint, rpm_min: float,
                         rpm_max: float, max_points: int, progress=None, min_fraction: float = 1 / 32):
-    """Secant pseudo-arclength continuation from two orbits; unknowns nodes, T and the speed,
-    with the phase condition ball-1 rate = 0 at the first node."""
+    """Secant pseudo-arclength continuation from two orbits of a branch (``second`` the later);
+    unknowns nodes, T and the speed, with the phase condition ball-1 rate = 0 at the first
+    node.  The first chord sets the largest step; a failed corrector halves it, down to
+    ``min_fraction``.  Returns ([(OrbitPoint, OrbitSummary)], why it stopped)."""
     rotor = Rotor.of(cfg, second.mu)
     sc = rotor.field.scales
     rate = rotor.balls[0] + rotor.model.n_dof
@@ -399,6 +414,7 @@ def _continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn
         ds = float(np.linalg.norm(chord))
         ds0 = ds0 or ds
         tau = chord / ds
+        frac = min(frac, ds0 / ds)  # steps regrow after a failure, up to the first chord
         try:
             op = dyn.shoot_arclength(family, pb.points + frac * (pb.points - pa.points), pb.period + frac * (pb.period - pa.period),
                                      b.mu + frac * (b.mu - a.mu), phase, tau, zb + frac * chord, tol=ORBIT_TOL,
@@ -416,8 +432,39 @@ def _continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn
         if stop:
             return out, stop
         a, b = b, op
-        frac = min(1.0, frac * 1.5)
+        frac = min(2.0, 1.5 * frac)
     return out, f"stopped after {max_points} orbits"
+
+
+def save_orbits(path, orbits: list[dyn.OrbitPoint]) -> None:
+    """Write orbits of a branch (nodes, period, speed, winding) to an .npz, atomically, so that a
+    continuation can be resumed from them (``load_orbits``, then ``continue_arclength``)."""
+    import io
+
+    from ..derive.keys import atomic_write
+
+    buf = io.BytesIO()
+    arrays = {}
+    for k, op in enumerate(orbits):
+        arrays.update({f"nodes{k}": op.orbit.points, f"period{k}": op.orbit.period, f"rpm{k}": op.mu,
+                       f"winding{k}": np.asarray(op.orbit.winding, int)})
+    np.savez(buf, count=len(orbits), **arrays)
+    atomic_write(path, buf.getvalue())
+
+
+def load_orbits(cfg: Config, path) -> list[dyn.OrbitPoint]:
+    """Orbits written by ``save_orbits``, each re-converged at its speed by multiple shooting
+    from the stored nodes (so their multipliers are computed, not read).  Raises
+    ``ShootingError`` if the stored nodes are no longer near an orbit of this model."""
+    with np.load(path) as z:
+        rows = [(z[f"nodes{k}"], float(z[f"period{k}"]), float(z[f"rpm{k}"]), tuple(int(w) for w in z[f"winding{k}"]))
+                for k in range(int(z["count"]))]
+    out = []
+    for nodes, period, rpm, winding in rows:
+        vf = Rotor.of(cfg, rpm).field
+        orbit = dyn.shoot(vf, nodes[0], period, winding, segments=len(nodes), nodes=nodes, tol=ORBIT_TOL, rtol=ORBIT_RTOL)
+        out.append(dyn.OrbitPoint(orbit, rpm))
+    return out
 
 
 def _resampled(cfg: Config, op: dyn.OrbitPoint, m: int) -> dyn.PeriodicOrbit:
@@ -439,27 +486,48 @@ def end_diagnostics(cfg: Config, pts: list[OrbitSummary], amps: list[float], h: 
     text = (f"last orbit {b.rpm:.1f} rpm, d(rpm)/d(swing) {slope:.3g} rpm/deg, period {b.period / h.period:.2f} x the "
             f"Hopf period, nontrivial multiplier nearest 1: {near.real:.4g}{near.imag:+.3g}i, largest "
             f"{np.max(np.abs(b.multipliers)):.4g}")
-    name, dist = nearest_fixed_point(cfg, b)
-    if name:
-        text += f"; it passes within {dist:.3g} (x / scale) of the {name} fixed point"
+    near = nearest_fixed_point(cfg, b)
+    if near:
+        text += (f"; its balls pass within {near.distance_deg:.3g} deg of the {near.branch} fixed point at "
+                 f"{', '.join(f'{v:.1f}' for v in near.ball_angles_deg)} deg ({near.distance_scaled:.3g} in x / scale) "
+                 f"and spend {near.dwell_s * 1e3:.3g} ms of the period within 30 deg of it")
     return text
 
 
-def nearest_fixed_point(cfg: Config, s: OrbitSummary) -> tuple[str | None, float]:
-    """(branch, smallest scaled distance) of the fixed point an orbit passes nearest (balls interchangeable)."""
+@dataclass(frozen=True)
+class Approach:
+    """Where an orbit comes nearest a fixed point.  The distance is in the balls' phase plane,
+    largest over the balls of |(angle - angle*, rate / Omega)| (deg; a ball that sweeps
+    through the fixed point's angle at speed is not near it); ``distance_scaled`` is the
+    whole state's max |x - x*| / scale there, and ``dwell_s`` the time per period within
+    ``near_deg`` of it."""
+
+    branch: str
+    ball_angles_deg: tuple[float, ...]
+    distance_deg: float
+    distance_scaled: float
+    dwell_s: float
+
+
+def nearest_fixed_point(cfg: Config, s: OrbitSummary, near_deg: float = 30.0, samples: int = 4000) -> Approach | None:
+    """The fixed point the orbit's balls come nearest (balls interchangeable)."""
     rotor = Rotor.of(cfg, s.rpm)
-    _, xs = dyn.orbit_samples(rotor.field, s.orbit, 800, rtol=ORBIT_RTOL)
-    sc, b = rotor.field.scales, rotor.balls
-    best = (None, math.inf)
+    _, xs = dyn.orbit_samples(rotor.field, s.orbit, samples, rtol=ORBIT_RTOL)
+    sc, b, n = rotor.field.scales, rotor.balls, rotor.model.n_dof
+    spin = rotor.rpm * math.pi / 30
+    rates = xs[:, [i + n for i in b]] / spin
+    best = None
     for e in eqm.equilibria(rotor.model, rotor.p, "all"):
         if e.q is None or not e.converged:
             continue
         for y in relabelled(np.concatenate([e.q, np.zeros_like(e.q)]), b):
             d = (xs - y) / sc
             d[:, b] = np.angle(np.exp(1j * (xs[:, b] - y[b])))
-            dist = float(np.min(np.max(np.abs(d), axis=1)))
-            if dist < best[1]:
-                best = (e.branch, dist)
+            ball = np.degrees(np.max(np.hypot(d[:, b], rates), axis=1))
+            k = int(np.argmin(ball))
+            if best is None or ball[k] < best.distance_deg:
+                best = Approach(e.branch, tuple(float(v) for v in np.degrees(y[b])), float(ball[k]),
+                                float(np.max(np.abs(d[k]))), float(np.mean(ball < near_deg) * s.period))
     return best
 
 

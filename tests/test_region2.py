@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from autobal.runtime import dynamics as dyn
+from autobal.runtime import equilibrium as eqm
 from autobal.runtime import region2 as r2
 from autobal.runtime.paper import paper_config
 
@@ -162,3 +163,53 @@ def test_limit_cycle_branch_command(tmp_path):
     assert "left the speed range" in d["end"]
     assert [p["rpm"] for p in d["points"]] == pytest.approx([9120, 9180, 9240, 9300])
     assert all(p["motion"] in ("fixed point", "periodic", "quasi-periodic", "chaotic", "unsettled") for p in d["points"])
+
+
+@pytest.fixture(scope="module")
+def branch_end_orbits(one):
+    """Five orbits of the branch, in branch order, re-converged at their speeds from the nodes
+    stored by ``tests/data/make_region2_branch_orbits.py``: near 5320 and 5120 rpm, and three
+    about the first speed fold near 4968 rpm (two before it in the branch and one after)."""
+    ops = r2.load_orbits(one, Path(__file__).parent / "data" / "region2_branch_orbits.npz")
+    return [(op, r2.summarize(r2.Rotor.of(one, op.mu), op.orbit)) for op in ops]
+
+
+def test_branch_end_period_grows_as_the_balls_linger_at_the_merged_saddle(one, hopf, branch_end_orbits):
+    """How the branch ends (not at a Hopf point): the period grows without bound, and the
+    growth is time the two balls spend together near the merged fixed point, a saddle-focus
+    whose leading stable pair decays more slowly than its unstable direction grows
+    (Shilnikov's condition): the approach to a homoclinic orbit of that saddle."""
+    sums = [s for _, s in branch_end_orbits]
+    assert all(s.residual < r2.ORBIT_TOL and not s.stable for s in sums)
+    periods = [s.period for s in sums]
+    assert all(b > a for a, b in zip(periods, periods[1:]))
+    assert periods[-1] > 5 * hopf.period
+    near = [r2.nearest_fixed_point(one, s) for s in sums[:3]]
+    assert all(a.branch == "merged" and a.ball_angles_deg[0] == pytest.approx(a.ball_angles_deg[1]) for a in near)
+    assert near[0].distance_deg > near[1].distance_deg > near[2].distance_deg
+    # most of the period gained is spent near the saddle
+    assert near[2].dwell_s - near[0].dwell_s > 0.6 * (periods[2] - periods[0])
+    rotor = r2.Rotor.of(one, sums[2].rpm)
+    b = rotor.balls
+    (saddle,) = [e for e in eqm.equilibria(rotor.model, rotor.p, "merged")
+                 if e.converged and abs(np.angle(np.exp(1j * (e.q[b[0]] - np.radians(near[2].ball_angles_deg[0]))))) < 1e-6]
+    ev = saddle.stability.eigenvalues
+    unstable = ev[ev.real > 0].real
+    stable = ev[ev.real < 0]
+    lead = stable[np.argmax(stable.real)]
+    assert len(unstable) >= 1 and abs(lead.imag) > 0  # a saddle-focus
+    assert -lead.real < unstable.min()  # Shilnikov: rho < lambda_u
+
+
+def test_branch_speed_turns_while_the_period_grows(branch_end_orbits):
+    """Near the homoclinic end the speed folds (two orbits merge: a multiplier at +1) and turns
+    back while the period keeps growing: the snake of a Shilnikov homoclinic orbit."""
+    (_, before), (_, at), (_, after) = branch_end_orbits[2:]
+    assert at.rpm < before.rpm and at.rpm < after.rpm
+    assert before.period < at.period < after.period
+    assert r2.speed_folds([before, at, after])[0]["speed"] == "minimum"
+
+    def nearest_one(s):
+        return float(np.min(np.abs(s.orbit.nontrivial - 1.0)))
+
+    assert nearest_one(at) < 0.15 < 0.5 < nearest_one(before)
