@@ -356,16 +356,20 @@ def region_two_study(one: Config, tab_ab: dict, executor: str, fine: bool, out: 
     speeds = np.arange(4000.0, 9501.0, 500.0) if fine else np.array([6000.0, 7500.0, 9000.0])
     settle, run, lyap = (3.0, 4.0, 2.0) if fine else (2.0, 2.0, 1.0)
     h = region2.hopf(one, 9000.0, 9500.0)
-    branch = region2.continue_from_hopf(one, h, float(speeds.min()), max_points=40 if fine else 8)
+    # fine: on to the first speed fold near 4970 rpm (about half an hour); coarse: the start only
+    branch = (region2.continue_from_hopf(one, h, float(speeds.min())) if fine else
+              region2.continue_from_hopf(one, h, float(speeds.min()), max_points=8))
     motions = region2.analyse_speeds(one, speeds, settle, run, lyap, executor)
     rows = [dict(s.as_dict(), swing_parameter_deg=a) for s, a in zip(branch.points, branch.amplitudes_deg)]
+    stride = max(1, len(rows) // 24)
+    table_rows = rows[::stride] + ([rows[-1]] if (len(rows) - 1) % stride else [])
     figs["region2"] = figures.orbit_branch(tab_ab, rows, h.rpm, motions, out / "region2_orbits.png")
     basin = {}
     if fine:
         for rpm in (7500.0, 12000.0):
             basin[rpm] = region2.basins(one, rpm, 24, executor=executor, progress=False)
             figs[f"basins{int(rpm)}"] = figures.basin_map(basin[rpm], out / f"basins_{int(rpm)}.png")
-    return {"hopf": h, "branch": branch, "rows": rows, "motions": motions, "basins": basin,
+    return {"hopf": h, "branch": branch, "rows": rows, "table_rows": table_rows, "motions": motions, "basins": basin,
             "settle": settle, "run": run, "lyapunov": lyap}
 
 

@@ -314,7 +314,7 @@ def crossing_kind(unstable: dyn.PeriodicOrbit) -> tuple[str, float]:
 
 def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = math.inf, amplitude_max_deg: float = 170.0,
                        first_deg: float = 1.0, step_deg: float = 2.0, min_step_deg: float = 0.5,
-                       max_points: int = 120, arclength_points: int = 120, progress=None) -> Branch:
+                       max_points: int = 120, arclength_points: int = 120, max_folds: int = 1, progress=None) -> Branch:
     """Follow the orbit born at the Hopf point with ball 1's swing as the continuation
     parameter (a fold in speed is then a regular point) and the speed as an unknown.
 
@@ -322,7 +322,9 @@ def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = ma
     period grows past 20 x its Hopf value (a homoclinic end), or the corrector fails with
     the step below ``min_step_deg`` (reported with the residual).  When the swing corrector
     fails (the swing itself turns), the branch goes on by secant pseudo-arclength
-    continuation (``arclength_points`` more orbits), which passes folds in either.
+    continuation (``arclength_points`` more orbits), which passes folds in either, until
+    the speed has turned ``max_folds`` times (near a homoclinic orbit of a saddle-focus the
+    branch snakes: the speed turns again each time the period grows by about pi / omega).
     """
     pts, amps, changes = [], [], []
     a, step = first_deg, step_deg
@@ -358,7 +360,8 @@ def continue_from_hopf(cfg: Config, h: Hopf, rpm_min: float, rpm_max: float = ma
     else:
         end = f"stopped after {max_points} orbits"
     if end.startswith("corrector failed") and prev2 is not None and arclength_points > 0:
-        more, end2 = continue_arclength(cfg, h, prev2[0], prev[0], rpm_min, rpm_max, arclength_points, progress)
+        more, end2 = continue_arclength(cfg, h, prev2[0], prev[0], rpm_min, rpm_max, arclength_points, progress,
+                                        max_folds=max_folds)
         for op, s in more:
             if s.stable != pts[-1].stable:
                 changes.append({"rpm": 0.5 * (s.rpm + pts[-1].rpm), "rpm_bracket": sorted([s.rpm, pts[-1].rpm]),
@@ -389,11 +392,13 @@ def _swing_parameter(cfg: Config, op: dyn.OrbitPoint) -> float:
 
 
 def continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn.OrbitPoint, rpm_min: float,
-                        rpm_max: float, max_points: int, progress=None, min_fraction: float = 1 / 32):
+                       rpm_max: float, max_points: int, progress=None, min_fraction: float = 1 / 32,
+                       max_folds: int = 1_000_000):
     """Secant pseudo-arclength continuation from two orbits of a branch (``second`` the later);
     unknowns nodes, T and the speed, with the phase condition ball-1 rate = 0 at the first
     node.  The first chord sets the largest step; a failed corrector halves it, down to
-    ``min_fraction``.  Returns ([(OrbitPoint, OrbitSummary)], why it stopped)."""
+    ``min_fraction``.  Stops after ``max_folds`` turns of the speed.  Returns
+    ([(OrbitPoint, OrbitSummary)], why it stopped)."""
     rotor = Rotor.of(cfg, second.mu)
     sc = rotor.field.scales
     rate = rotor.balls[0] + rotor.model.n_dof
@@ -404,7 +409,7 @@ def continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn.
     out = []
     a, b = first, second
     ds0 = None
-    frac = 1.0
+    frac, folds = 1.0, 0
     while len(out) < max_points:
         m = segments_for(b.orbit)
         pa = a.orbit if a.orbit.segments == m else _resampled(cfg, a, m)
@@ -431,6 +436,11 @@ def continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn.
         stop = _stop_reason(op.mu, s.period, rpm_min, rpm_max, h)
         if stop:
             return out, stop
+        if (op.mu - b.mu) * (b.mu - a.mu) < 0:
+            folds += 1
+            if folds >= max_folds:
+                return out, (f"the speed turned at {b.mu:.1f} rpm (a fold) with the period still growing "
+                             f"({s.period / h.period:.2f} x the Hopf period); stopped after {folds} fold(s)")
         a, b = b, op
         frac = min(2.0, 1.5 * frac)
     return out, f"stopped after {max_points} orbits"
