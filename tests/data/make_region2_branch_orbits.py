@@ -20,17 +20,24 @@ from autobal.runtime.paper import paper_config
 def main() -> None:
     one = paper_config().replace(blades__missing=[3])
     h = r2.hopf(one, 9000.0, 9500.0)
-    br = r2.continue_from_hopf(one, h, 4900.0, progress=lambda s: print(f"{s.rpm:9.3f} rpm  T {s.period * 1e3:7.3f} ms",
-                                                                        flush=True))
+
+    def show(s):
+        print(f"{s.rpm:9.3f} rpm  T {s.period * 1e3:7.3f} ms", flush=True)
+
+    br = r2.continue_from_hopf(one, h, 4900.0, progress=show)  # stops one orbit past the first speed fold
     print(br.end)
     pts = br.points
-    fold = next(i for i, f in enumerate(pts) if br.speed_folds and f.rpm == br.speed_folds[0]["rpm"])
-    picks = [int(np.argmin([abs(p.rpm - 5320.0) + 1e6 * (i > fold) for i, p in enumerate(pts)])),
-             int(np.argmin([abs(p.rpm - 5120.0) + 1e6 * (i > fold) for i, p in enumerate(pts)])),
-             fold - 2, fold, min(fold + 6, len(pts) - 1)]
-    r2.save_orbits(Path(__file__).with_name("region2_branch_orbits.npz"),
-                   [dyn.OrbitPoint(pts[i].orbit, pts[i].rpm) for i in picks])
-    print("stored", [round(pts[i].rpm, 3) for i in picks])
+    fold = next(i for i, p in enumerate(pts) if p.rpm == br.speed_folds[0]["rpm"])
+    # a few more orbits past the fold, so that "after" is clearly on the other side
+    more, _ = r2.continue_arclength(one, h, dyn.OrbitPoint(pts[-2].orbit, pts[-2].rpm),
+                                    dyn.OrbitPoint(pts[-1].orbit, pts[-1].rpm), 4900.0, 1e4, 8, show, max_folds=2)
+    before = max(i for i in range(fold) if pts[i].rpm > pts[fold].rpm + 2.0)
+    picks = [pts[int(np.argmin([abs(p.rpm - 5320.0) for p in pts[:fold]]))],
+             pts[int(np.argmin([abs(p.rpm - 5120.0) for p in pts[:fold]]))], pts[before], pts[fold]]
+    orbits = [dyn.OrbitPoint(p.orbit, p.rpm) for p in picks] + [more[-1][0] if more else dyn.OrbitPoint(pts[-1].orbit,
+                                                                                                       pts[-1].rpm)]
+    r2.save_orbits(Path(__file__).with_name("region2_branch_orbits.npz"), orbits)
+    print("stored", [round(op.mu, 3) for op in orbits])
 
 
 if __name__ == "__main__":
