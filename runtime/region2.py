@@ -22,12 +22,14 @@ the angle components, and the integrator's state scales.  State order is the mod
 
 from __future__ import annotations
 
+import io
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import brentq
 
+from ..derive.keys import atomic_write
 from . import dynamics as dyn
 from . import equilibrium as eqm
 from .analysis import model_of
@@ -393,11 +395,11 @@ def _swing_parameter(cfg: Config, op: dyn.OrbitPoint) -> float:
 
 def continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn.OrbitPoint, rpm_min: float,
                        rpm_max: float, max_points: int, progress=None, min_fraction: float = 1 / 32,
-                       max_folds: int = 1_000_000):
+                       max_folds: int | None = None):
     """Secant pseudo-arclength continuation from two orbits of a branch (``second`` the later);
     unknowns nodes, T and the speed, with the phase condition ball-1 rate = 0 at the first
     node.  The first chord sets the largest step; a failed corrector halves it, down to
-    ``min_fraction``.  Stops after ``max_folds`` turns of the speed.  Returns
+    ``min_fraction``.  Stops after ``max_folds`` turns of the speed (None: never).  Returns
     ([(OrbitPoint, OrbitSummary)], why it stopped)."""
     rotor = Rotor.of(cfg, second.mu)
     sc = rotor.field.scales
@@ -438,7 +440,7 @@ def continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn.
             return out, stop
         if (op.mu - b.mu) * (b.mu - a.mu) < 0:
             folds += 1
-            if folds >= max_folds:
+            if max_folds is not None and folds >= max_folds:
                 return out, (f"the speed turned at {b.mu:.1f} rpm (a fold) with the period still growing "
                              f"({s.period / h.period:.2f} x the Hopf period); stopped after {folds} fold(s)")
         a, b = b, op
@@ -449,10 +451,6 @@ def continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn.
 def save_orbits(path, orbits: list[dyn.OrbitPoint]) -> None:
     """Write orbits of a branch (nodes, period, speed, winding) to an .npz, atomically, so that a
     continuation can be resumed from them (``load_orbits``, then ``continue_arclength``)."""
-    import io
-
-    from ..derive.keys import atomic_write
-
     buf = io.BytesIO()
     arrays = {}
     for k, op in enumerate(orbits):
