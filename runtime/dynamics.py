@@ -156,6 +156,12 @@ class PeriodicOrbit:
         k = int(np.argmin(np.abs(self.multipliers - 1.0)))
         return np.delete(self.multipliers, k)
 
+    @property
+    def nearest_one(self) -> complex:
+        """The nontrivial multiplier nearest 1 (it reaches 1 at a fold of orbits)."""
+        rest = self.nontrivial
+        return complex(rest[int(np.argmin(np.abs(rest - 1.0)))])
+
     def stable(self, tol: float = 1e-6) -> bool:
         return bool(np.all(np.abs(self.nontrivial) < 1.0 - tol))
 

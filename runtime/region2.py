@@ -46,6 +46,8 @@ RTOL = 1e-8
 #: of ball angle, 1e-10 m of hub deflection), a decade above the integration noise
 ORBIT_RTOL = 1e-9
 ORBIT_TOL = 1e-7
+#: an orbit's balls "dwell" at a fixed point while within this distance of it (deg, balls' phase plane)
+NEAR_DEG = 30.0
 
 
 @dataclass(frozen=True)
@@ -289,13 +291,18 @@ class Branch:
     speed_folds: list[dict] = field(default_factory=list)
 
 
+def _turns(rpm_a: float, rpm_b: float, rpm_c: float) -> bool:
+    """Whether the speed turns at the middle of three consecutive orbits."""
+    return (rpm_b - rpm_a) * (rpm_c - rpm_b) < 0
+
+
 def speed_folds(points: list[OrbitSummary]) -> list[dict]:
     """Where the speed turns along a branch (a fold of periodic orbits: two orbits merge there),
     with the period and the nontrivial multiplier nearest 1 at the turning orbit."""
     out = []
     for a, b, c in zip(points, points[1:], points[2:]):
-        if (b.rpm - a.rpm) * (c.rpm - b.rpm) < 0:
-            m = b.orbit.nontrivial[int(np.argmin(np.abs(b.orbit.nontrivial - 1.0)))]
+        if _turns(a.rpm, b.rpm, c.rpm):
+            m = b.orbit.nearest_one
             out.append({"rpm": b.rpm, "period_s": b.period, "speed": "minimum" if b.rpm < a.rpm else "maximum",
                         "multiplier_nearest_1": [float(m.real), float(m.imag)]})
     return out
@@ -438,7 +445,7 @@ def continue_arclength(cfg: Config, h: Hopf, first: dyn.OrbitPoint, second: dyn.
         stop = _stop_reason(op.mu, s.period, rpm_min, rpm_max, h)
         if stop:
             return out, stop
-        if (op.mu - b.mu) * (b.mu - a.mu) < 0:
+        if _turns(a.mu, b.mu, op.mu):
             folds += 1
             if max_folds is not None and folds >= max_folds:
                 return out, (f"the speed turned at {b.mu:.1f} rpm (a fold) with the period still growing "
@@ -490,15 +497,15 @@ def end_diagnostics(cfg: Config, pts: list[OrbitSummary], amps: list[float], h: 
     multiplier nearest 1 (-> 1 at a fold) and the fixed point the last orbit passes nearest."""
     a, b = pts[-2], pts[-1]
     slope = (b.rpm - a.rpm) / (amps[-1] - amps[-2]) if amps[-1] != amps[-2] else math.nan
-    near = b.orbit.nontrivial[int(np.argmin(np.abs(b.orbit.nontrivial - 1.0)))]
+    one = b.orbit.nearest_one
     text = (f"last orbit {b.rpm:.1f} rpm, d(rpm)/d(swing) {slope:.3g} rpm/deg, period {b.period / h.period:.2f} x the "
-            f"Hopf period, nontrivial multiplier nearest 1: {near.real:.4g}{near.imag:+.3g}i, largest "
+            f"Hopf period, nontrivial multiplier nearest 1: {one.real:.4g}{one.imag:+.3g}i, largest "
             f"{np.max(np.abs(b.multipliers)):.4g}")
     near = nearest_fixed_point(cfg, b)
     if near:
         text += (f"; its balls pass within {near.distance_deg:.3g} deg of the {near.branch} fixed point at "
                  f"{', '.join(f'{v:.1f}' for v in near.ball_angles_deg)} deg ({near.distance_scaled:.3g} in x / scale) "
-                 f"and spend {near.dwell_s * 1e3:.3g} ms of the period within 30 deg of it")
+                 f"and spend {near.dwell_s * 1e3:.3g} ms of the period within {NEAR_DEG:g} deg of it")
     return text
 
 
@@ -517,7 +524,7 @@ class Approach:
     dwell_s: float
 
 
-def nearest_fixed_point(cfg: Config, s: OrbitSummary, near_deg: float = 30.0, samples: int = 4000) -> Approach | None:
+def nearest_fixed_point(cfg: Config, s: OrbitSummary, near_deg: float = NEAR_DEG, samples: int = 4000) -> Approach | None:
     """The fixed point the orbit's balls come nearest (balls interchangeable)."""
     rotor = Rotor.of(cfg, s.rpm)
     _, xs = dyn.orbit_samples(rotor.field, s.orbit, samples, rtol=ORBIT_RTOL)

@@ -169,7 +169,7 @@ def test_limit_cycle_branch_command(tmp_path):
 def branch_end_orbits(one):
     """Five orbits of the branch, in branch order, re-converged at their speeds from the nodes
     stored by ``tests/data/make_region2_branch_orbits.py``: near 5320 and 5120 rpm, and three
-    about the first speed fold near 4968 rpm (two before it in the branch and one after)."""
+    about the first speed fold near 4968 rpm (a few rpm before it, the turning orbit, one past it)."""
     ops = r2.load_orbits(one, Path(__file__).parent / "data" / "region2_branch_orbits.npz")
     return [(op, r2.summarize(r2.Rotor.of(one, op.mu), op.orbit)) for op in ops]
 
@@ -209,7 +209,4 @@ def test_branch_speed_turns_while_the_period_grows(branch_end_orbits):
     assert before.period < at.period < after.period
     assert r2.speed_folds([before, at, after])[0]["speed"] == "minimum"
 
-    def nearest_one(s):
-        return float(np.min(np.abs(s.orbit.nontrivial - 1.0)))
-
-    assert nearest_one(at) < 0.15 < 0.5 < nearest_one(before)
+    assert abs(at.orbit.nearest_one - 1.0) < 0.15 < 0.5 < abs(before.orbit.nearest_one - 1.0)
