@@ -55,8 +55,15 @@ def solution_dict(model, p, eq: eqm.Equilibrium) -> dict:
         "converged": bool(eq.converged),
         "iterations": int(eq.newton.iterations),
     }
+    ratio = eqm.tip_ratio(model, p, q)
+    out["max_tip_ratio"] = ratio
+    out["in_model_range"] = ratio <= eqm.TIP_RANGE
     if eq.gamma is not None:
         out["gamma"] = float(eq.gamma)
+    if eq.gamma_nonlinear is not None:
+        out["gamma_nonlinear"] = float(eq.gamma_nonlinear)
+    if eq.family is not None:
+        out.update(eq.family.as_dict())
     if eq.note:
         out["note"] = eq.note
     if not eq.converged:
@@ -82,7 +89,8 @@ def equilibrium_set(cfg: Config, rpm: float, branch: str = "all") -> dict:
     sols, absent = [], []
     for e in eqs:
         if not e.exists or e.q is None:
-            absent.append({"branch": e.branch, "gamma": e.gamma, "reason": e.note})
+            absent.append({"branch": e.branch, "gamma": e.gamma, "gamma_nonlinear": e.gamma_nonlinear,
+                           "reason": e.note})
         else:
             sols.append(solution_dict(model, p, e))
     return {"rpm": rpm, "solutions": sols, "absent": absent}
@@ -147,43 +155,71 @@ class MinDamping:
     possible: bool
     reason: str | None
     gamma: float | None
+    gamma_nonlinear: float | None = None
+    detail: str = ""  # why the balanced state is absent, from the nonlinear residual
+    family: bool = False
+    all_members_stable: bool | None = None  # at c_b_min (families only)
+    c_b_all_members: float | None = None  # least c_b for which every member sampled is stable
 
     def as_dict(self) -> dict:
-        return {"rpm": self.rpm, "c_b_min": self.c_b_min, "possible": self.possible, "reason": self.reason,
-                "gamma": self.gamma}
+        out = {"rpm": self.rpm, "c_b_min": self.c_b_min, "possible": self.possible, "reason": self.reason,
+               "gamma": self.gamma, "gamma_nonlinear": self.gamma_nonlinear}
+        if self.detail:
+            out["detail"] = self.detail
+        if self.family:
+            out.update({"family": True, "all_members_stable": self.all_members_stable,
+                        "c_b_all_members": self.c_b_all_members})
+        return out
+
+
+def _least(flag, c_b_max: float, rel_tol: float, n_scan: int) -> float | None:
+    """The least c_b in (0, c_b_max] with flag(c_b) true: a log-spaced scan brackets the
+    boundary, then bisection (relative tolerance ``rel_tol``); None when none is."""
+    grid = np.geomspace(c_b_max * 1e-4, c_b_max, n_scan)
+    flags = [flag(c) for c in grid]
+    if not any(flags):
+        return None
+    k = flags.index(True)
+    lo, hi = (0.0, grid[0]) if k == 0 else (grid[k - 1], grid[k])
+    while hi - lo > rel_tol * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if flag(mid) else (mid, hi)
+    return float(hi)
 
 
 def min_damping(cfg: Config, rpm: float, c_b_max: float = 1.0, rel_tol: float = 1e-3, n_scan: int = 12) -> MinDamping:
     """c_b* of Eq. (40): the least c_b in (0, c_b_max] for which the balanced equilibrium is stable.
 
-    The balanced equilibrium does not depend on c_b (it damps only relative ball motion),
-    so it is solved once; c_b enters the compiled Jacobian through p.  A log-spaced scan
-    brackets the stability boundary, then bisection (relative tolerance ``rel_tol``).
+    The balanced state does not depend on c_b (it damps only relative ball motion), so it
+    is solved once, on the nonlinear residual; c_b enters the compiled Jacobian through p.
+    With 3+ balls the balanced states form a family: c_b* is the least c_b for which some
+    member is transversally stable, and ``c_b_all_members`` the least for which all are.
     """
     st = cfg.structure
     model = model_of(st)
     p = cfg.parameters(rpm, st.present)
-    if st.n_balls != 2 or rpm == 0:
-        raise BadRequest("min-damping needs two balls and a speed > 0")
+    if st.n_balls < 2 or rpm == 0:
+        raise BadRequest("min-damping needs two or more balls and a speed > 0")
     e = eqm.equilibria(model, p, "balanced")[0]
     if e.q is None:
-        return MinDamping(rpm, None, False, "no balanced equilibrium", e.gamma)
+        return MinDamping(rpm, None, False, "no balanced equilibrium", e.gamma, e.gamma_nonlinear, e.note)
     if not e.converged:
         raise eqm_failure(e, rpm)
     i_cb = model.parameter_names.index("c_b")
+    states = e.family.states if e.family is not None else [e.q]
+    n_neutral = st.n_balls - 2 if e.family is not None else 0
 
-    def stable(c_b):
+    def flags(c_b):
         pp = p.copy()
         pp[i_cb] = c_b
-        return eqm.stability(model, pp, e.q).stable
+        return [eqm.transverse_stability(model, pp, q, n_neutral).stable for q in states]
 
-    grid = np.geomspace(c_b_max * 1e-4, c_b_max, n_scan)
-    flags = [stable(c) for c in grid]
-    if not any(flags):
-        return MinDamping(rpm, None, False, "unstable for every c_b", e.gamma)
-    k = flags.index(True)
-    lo, hi = (0.0, grid[0]) if k == 0 else (grid[k - 1], grid[k])
-    while hi - lo > rel_tol * hi:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if stable(mid) else (mid, hi)
-    return MinDamping(rpm, float(hi), True, None, e.gamma)
+    c_min = _least(lambda c: any(flags(c)), c_b_max, rel_tol, n_scan)
+    if c_min is None:
+        return MinDamping(rpm, None, False, "unstable for every c_b", e.gamma, e.gamma_nonlinear,
+                          family=e.family is not None)
+    if e.family is None:
+        return MinDamping(rpm, c_min, True, None, e.gamma, e.gamma_nonlinear)
+    c_all = _least(lambda c: all(flags(c)), c_b_max, rel_tol, n_scan)
+    return MinDamping(rpm, c_min, True, None, e.gamma, e.gamma_nonlinear, family=True,
+                      all_members_stable=all(flags(c_min)), c_b_all_members=c_all)

@@ -359,6 +359,62 @@ def cmd_basins(args) -> int:
     return 0
 
 
+# -- branches -------------------------------------------------------------------------------------
+
+
+def cmd_branches(args) -> int:
+    from . import branches as brm
+
+    cfg = _config(args.config)
+    if args.param == "rpm":
+        a, b = _rpm(args.from_value, "--from"), _rpm(args.to_value, "--to")
+        if min(a, b) <= 0:
+            raise UserError("the speed range must be above 0 rpm")
+        rpm = None
+    else:
+        try:
+            a, b = float(args.from_value), float(args.to_value)
+        except ValueError:
+            raise UserError(f"--from and --to must be numbers, got {args.from_value!r}, {args.to_value!r}") from None
+        if not (math.isfinite(a) and math.isfinite(b)):
+            raise UserError("--from and --to must be finite")
+        if args.rpm is None:
+            raise UserError(f"--param {args.param} needs --rpm (the speed held fixed)")
+        rpm = _rpm(args.rpm)
+        if rpm == 0:
+            raise UserError("--rpm must be > 0")
+    if a == b:
+        raise UserError("--from and --to must differ")
+    if args.plot:
+        _writable_dir(Path(args.plot).parent, "--plot")
+    bar = None
+    if not args.json or sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(desc="branches", file=sys.stderr, unit="step")
+    try:
+        res = brm.trace(cfg, args.param, a, b, rpm, progress=bar.update if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    payload = res.as_dict()
+    if args.plot:
+        from .figures import bifurcation_diagram
+
+        payload["plot"] = str(bifurcation_diagram(payload, Path(args.plot)))
+    payload["converged"] = True
+    lines = []
+    for br in payload["branches"]:
+        v = [p["value"] for p in br["points"]]
+        lines.append(f"{br['kind']:9s} {min(v):.6g} .. {max(v):.6g}  ({len(v)} points)  ends: {'; '.join(br['ends'])}")
+        for kind in ("folds", "hopf", "branch_points"):
+            for s in br[kind]:
+                lines.append(f"    {kind[:-1] if kind != 'hopf' else 'hopf':12s} at {s['value']:.6g} "
+                             f"(rpm {s['rpm']:.6g}), load {s['bearing_load_N']:.4g} N")
+    _emit(args, payload, "\n".join(lines) or "no fixed point in the range")
+    return 0
+
+
 # -- paper ----------------------------------------------------------------------------------------
 
 
@@ -456,6 +512,16 @@ def add_commands(sub) -> None:
     _parallel_options(bs)
     bs.add_argument("--json", action="store_true")
     bs.set_defaults(func=cmd_basins)
+
+    br = sub.add_parser("branches", help="fixed-point branches continued in one parameter: folds, Hopf points, stability")
+    br.add_argument("--config")
+    br.add_argument("--param", default="rpm", help="rpm (default) or a numeric config key, e.g. blades.drag")
+    br.add_argument("--from", dest="from_value", required=True, help="start of the parameter range")
+    br.add_argument("--to", dest="to_value", required=True, help="end of the parameter range")
+    br.add_argument("--rpm", help="the speed held fixed when --param is not rpm")
+    br.add_argument("--plot", help="write the bifurcation diagram to this PNG")
+    br.add_argument("--json", action="store_true")
+    br.set_defaults(func=cmd_branches)
 
     d = sub.add_parser("min-damping", help="minimum ball damping c_b* for stable balancing (Eq. 40)")
     d.add_argument("--config")

@@ -208,7 +208,7 @@ def cb_map(data, values, ylabel, title, path, extra_line=None, log_y=False) -> P
         ax.annotate(extra_line[1], (xe[-1], extra_line[0]), xytext=(-4, 3), textcoords="offset points",
                     ha="right", va="bottom", color="tab:red", fontsize=8)
     handles = [Patch(facecolor="white", edgecolor="0.35", hatch="///", label="unstable for every c_b <= 1 kg/s"),
-               Patch(facecolor="white", edgecolor="0.35", hatch="xx", label="no balanced equilibrium (gamma > 1)")]
+               Patch(facecolor="white", edgecolor="0.35", hatch="xx", label="no balanced equilibrium (nonlinear: the balanced branch folds)")]
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize=7, frameon=False)
     ax.set_xlim(xe[0], xe[-1])
     ax.set_ylim(ye[0], ye[-1])
@@ -342,3 +342,38 @@ def orbit_branch(table_ab: dict, branch: list[dict], hopf_rpm: float | None, mot
     ax.set_ylabel("ball rate relative to the rotor (rev/s)")
     ax.legend(loc="lower left", fontsize=7)
     return _save(fig, path)
+
+
+def bifurcation_diagram(payload: dict, path) -> Path:
+    """Bearing load against the continued parameter: stable solid, unstable dashed, one
+    colour per branch kind, folds (triangles) and Hopf points (circles) marked."""
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    seen = set()
+    for br in payload["branches"]:
+        pts = br["points"]
+        if not pts:
+            continue
+        color = _branch_style(br["kind"])
+        v = np.array([p["value"] for p in pts])
+        f = np.array([p["bearing_load_N"] for p in pts])
+        s = np.array([p["stable"] for p in pts])
+        for k in range(len(pts) - 1):  # one segment per step, styled by its stability
+            stable = bool(s[k] and s[k + 1])
+            label = f"{br['kind']} ({'stable' if stable else 'unstable'})"
+            ax.plot(v[k:k + 2], f[k:k + 2], "-" if stable else "--", color=color, lw=1.4 if stable else 0.9,
+                    label=None if label in seen else label)
+            seen.add(label)
+        for kind, marker, name in (("folds", "v", "fold"), ("hopf", "o", "Hopf point"),
+                                   ("branch_points", "s", "branch point")):
+            for sp in br[kind]:
+                ax.plot(sp["value"], sp["bearing_load_N"], marker, mfc="white", mec="k", ms=6,
+                        label=None if name in seen else name, zorder=5)
+                seen.add(name)
+    name = payload["parameter"]
+    ax.set_xlabel("rotation speed (rpm)" if name == "rpm" else name)
+    ax.set_ylabel("bearing load |F_b| (N)")
+    ax.set_yscale("symlog", linthresh=1e-2)
+    title = "Fixed-point branches" + ("" if name == "rpm" else f" at {payload['rpm']:g} rpm")
+    ax.set_title(title)
+    ax.legend(loc="best", ncol=2)
+    return _save(fig, Path(path))

@@ -146,7 +146,9 @@ def _map_row(piece):
     row = []
     for rpm in rpms:
         r = analysis.min_damping(cfg, float(rpm), c_b_max)
-        row.append((r.c_b_min if r.possible else np.nan, r.reason or "", r.gamma if r.gamma is not None else np.nan))
+        row.append((r.c_b_min if r.possible else np.nan, r.reason or "",
+                    r.gamma_nonlinear if r.gamma_nonlinear is not None else np.nan,
+                    r.gamma if r.gamma is not None else np.nan))
     return row
 
 
@@ -154,7 +156,8 @@ def cb_map(cfgs: list[Config], rpms, c_b_max: float = 1.0, executor: str = "proc
     """c_b* over (parameter value, speed): one piece per parameter value (a map row).
 
     Returns c_b (n_values x n_speeds; NaN where no c_b works), reason codes
-    (0 possible, 1 no balanced equilibrium, 2 unstable for every c_b) and gamma.
+    (0 possible, 1 no balanced equilibrium, 2 unstable for every c_b), ``gamma`` (the
+    nonlinear one, which decides existence) and ``gamma_linear`` (Eq. 26, reported).
     """
     analysis.model_of(cfgs[0].structure)
     rows = run_pieces(_map_row, [(c, list(map(float, rpms)), c_b_max) for c in cfgs], executor)
@@ -162,7 +165,8 @@ def cb_map(cfgs: list[Config], rpms, c_b_max: float = 1.0, executor: str = "proc
     return {"rpm": np.asarray(rpms, float),
             "c_b": np.array([[v[0] for v in r] for r in rows]),
             "reason": np.array([[code[v[1]] for v in r] for r in rows]),
-            "gamma": np.array([[v[2] for v in r] for r in rows])}
+            "gamma": np.array([[v[2] for v in r] for r in rows]),
+            "gamma_linear": np.array([[v[3] for v in r] for r in rows])}
 
 
 def balancing_onset(rpm, c_b_row) -> float:

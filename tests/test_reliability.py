@@ -785,9 +785,16 @@ def test_newton_on_a_singular_jacobian_says_so():
 
 @pytest.fixture
 def crippled_newton(monkeypatch):
-    """Newton with one iteration (``NEWTON_MAX_IT`` is bound as a default argument at
-    import, so the function itself is wrapped)."""
-    monkeypatch.setattr(eqm, "newton", functools.partial(eqm.newton, max_it=1))
+    """A Newton that never converges: one iteration, reported as not converged (the seeds
+    of the pattern grid are close enough for one real iteration to converge)."""
+    real = eqm.newton
+
+    def never(model, p, q0, max_it=1, deflation=None):
+        res = real(model, p, q0, max_it=1, deflation=deflation)
+        res.converged, res.message = False, "crippled for the test"
+        return res
+
+    monkeypatch.setattr(eqm, "newton", never)
 
 
 def _cli(capsys, argv):
