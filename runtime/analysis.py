@@ -199,7 +199,7 @@ def min_damping(cfg: Config, rpm: float, c_b_max: float = 1.0, rel_tol: float = 
     model = model_of(st)
     p = cfg.parameters(rpm, st.present)
     if st.n_balls < 2 or rpm == 0:
-        raise BadRequest("min-damping needs two or more balls and a speed > 0")
+        raise BadRequest("min-damping needs at least two balls and a speed > 0")
     e = eqm.equilibria(model, p, "balanced")[0]
     if e.q is None:
         return MinDamping(rpm, None, False, "no balanced equilibrium", e.gamma, e.gamma_nonlinear, e.note)

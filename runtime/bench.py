@@ -274,6 +274,32 @@ def sweep_throughput(n_points: int = 200, repeats: int = 3) -> dict:
             "per_second_serial": n_points / res["serial"]["median"], "per_second_process": n_points / res["process"]["median"]}
 
 
+# -- every fixed point, and branches ---------------------------------------------------------------------
+
+
+def fixed_point_costs(repeats: int = 3) -> dict:
+    """``--branch all`` per speed (blade 3 lost; 1, 2 and 3 balls) and one ``branches`` run
+    over 1000-20000 rpm, in one process with the model compiled."""
+    from . import analysis
+    from .branches import trace
+    from .config import defaults
+
+    out = {"all": []}
+    for balls, rpm in ((2, 4000.0), (2, 7500.0), (2, 15000.0), (2, 20000.0), (1, 15000.0), (3, 15000.0)):
+        cfg = defaults().replace(blades__missing=[3], autobalancer__balls=balls)
+        analysis.model_of(cfg.structure)
+        t = alternate({"all": lambda: analysis.equilibrium_set(cfg, rpm, "all")}, repeats)["all"]
+        n = len(analysis.equilibrium_set(cfg, rpm, "all")["solutions"])
+        out["all"].append({"balls": balls, "rpm": rpm, "time": t, "solutions": n})
+    cfg = defaults().replace(blades__missing=[3])
+    res = {}
+    t = alternate({"branches": lambda: res.update(r=trace(cfg, "rpm", 1000.0, 20000.0))}, max(1, repeats - 1))
+    b = res["r"]
+    out["branches"] = {"time": t["branches"], "branches": len(b.branches), "points": sum(len(x.points) for x in b.branches),
+                       "folds": sum(len(x.folds) for x in b.branches), "hopf": sum(len(x.hopf) for x in b.branches)}
+    return out
+
+
 # -- scale ---------------------------------------------------------------------------------------------
 
 
@@ -433,6 +459,17 @@ def render(r: dict) -> str:
                 f"| serial | {_s(s['serial'])} | {s['per_second_serial']:.1f} |",
                 f"| process pool ({m['cores']} workers) | {_s(s['process'])} | {s['per_second_process']:.1f} |", "",
                 f"Parallel / serial speed-up: **{s['serial']['median'] / s['process']['median']:.2f}x**.", ""]
+    if "fixed" in r:
+        f = r["fixed"]
+        out += ["## Every fixed point and branches (blade 3 lost, exact form)", "",
+                "`--branch all` per speed (balanced state or family from the nonlinear clamped rotor, the pattern grids, "
+                "the deflated multistart; eigenvalues of each):", "",
+                "| balls | rpm | fixed points | wall (s) |", "|---|---|---|---|"]
+        out += [f"| {a['balls']} | {a['rpm']:.0f} | {a['solutions']} | {_s(a['time'])} |" for a in f["all"]]
+        b = f["branches"]
+        out += ["", f"`branches --from 1000 --to 20000` (every fixed point at 5 speeds, then pseudo-arclength continuation "
+                f"with stability at every point): **{_s(b['time'])} s**; {b['branches']} branches, {b['points']} points, "
+                f"{b['folds']} folds, {b['hopf']} Hopf points.", ""]
     if "scale" in r:
         s = r["scale"]
         out += ["## Scale: 64 blades x 5 modes, exact form (one lost, 2 balls)", "",
@@ -468,7 +505,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="autobal-bench")
     ap.add_argument("--out", default="BENCHMARKS.md")
     ap.add_argument("--quick", action="store_true", help="fewer repeats and sizes")
-    ap.add_argument("--only", nargs="*", help="sections: derive generate eval table3 sweep scale region2; the "
+    ap.add_argument("--only", nargs="*", help="sections: derive generate eval table3 sweep fixed scale region2; the "
                     "others are kept from the existing BENCHMARKS.json")
     ap.add_argument("--render-only", action="store_true", help="rewrite the .md from the existing .json")
     args = ap.parse_args(argv)
@@ -478,7 +515,7 @@ def main(argv=None) -> int:
 
         atomic_write(Path(args.out), render(r) + "\n")
         return 0
-    sections = args.only or ["derive", "generate", "eval", "table3", "sweep", "scale", "region2"]
+    sections = args.only or ["derive", "generate", "eval", "table3", "sweep", "fixed", "scale", "region2"]
     rep = 2 if args.quick else 3
     r = {"machine": machine()}
     previous = Path(args.out).with_suffix(".json")
@@ -494,6 +531,7 @@ def main(argv=None) -> int:
         "eval": lambda: eval_costs(blades=(8,) if args.quick else (8, 32, 64)),
         "table3": lambda: table3(repeats=2 if args.quick else 5),
         "sweep": lambda: sweep_throughput(),
+        "fixed": lambda: fixed_point_costs(rep),
         "scale": scale_64x5,
         "region2": lambda: region2_timings(2 if args.quick else 3),
     }

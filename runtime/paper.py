@@ -152,7 +152,12 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
     figs["fig10"] = figures.comparison(no_best, best, out / "fig10_comparison.png")
     bal = tab_ab.get("balanced")
     bal_ok = bal["stable"] if bal is not None else np.array([], bool)
-    onset = studies.balancing_onset(best["rpm"], np.where([b == "balanced" for b in best["branch"]], 1.0, np.nan))
+    grid_onset = studies.balancing_onset(best["rpm"], np.where([b == "balanced" for b in best["branch"]], 1.0, np.nan))
+    from .branches import trace
+
+    bif = trace(one, "rpm", float(g.sweep[0]) if g.sweep[0] > 0 else 500.0, float(g.sweep[-1])).as_dict()
+    figs["fig08_branches"] = figures.bifurcation_diagram(bif, out / "fig08_branches.png")
+    onset = stable_balanced_edge(bif, grid_onset)
     done("sweeps")
     # -- drag studies (Figs. 11-12) ------------------------------------------------------------------
     stage("drag studies")
@@ -240,7 +245,8 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
         _row("minimum ball diameter from Eq. (38), rounded up", 13.0, float(math.ceil(D_min * 1e3)), "mm", "Sec. IV",
              f"unrounded {D_min * 1e3:.2f} mm"),
         _row("balanced operation from (rpm): F_b = 0, stable", "above region II", onset, "rpm", "Figs. 8-9",
-             f"max F_b on the stable balanced branch {np.nanmax(bal['load'][bal_ok]) if bal_ok.any() else float('nan'):.2e} N"),
+             f"the located Hopf point of the balanced branch (grid: {grid_onset:.0f}); max F_b on the stable balanced "
+             f"branch {np.nanmax(bal['load'][bal_ok]) if bal_ok.any() else float('nan'):.2e} N"),
         _row("15000 rpm, blade 3 lost at 0.5 s, no AB: peak", 421.0, ph_no[1]["peak_bearing_load_N"], "N", "Fig. 16"),
         _row("... steady", 90.0, ph_no[1]["final_bearing_load_N"], "N", "Fig. 16"),
         _row("then blade 4 lost at 2.0 s, no AB: peak", 548.0, ph_no[2]["peak_bearing_load_N"], "N", "Fig. 16"),
@@ -318,6 +324,19 @@ def explain(rows: list[dict], ev: dict) -> list[dict]:
             text = "See the open questions."
         out.append({"quantity": q, "paper": r["paper"], "ours": r["ours"], "unit": r["unit"], "rel": r["rel"], "text": text})
     return out
+
+
+def stable_balanced_edge(bif: dict, fallback: float) -> float:
+    """The speed from which the balanced branch is stable up to the end of the range: its
+    highest Hopf point (or fold) with only stable points above it; ``fallback`` (the grid
+    value) when the branch traced has no such located point."""
+    for br in bif["branches"]:
+        if br["kind"] != "balanced":
+            continue
+        top = max((s["value"] for s in br["hopf"] + br["folds"] + br["branch_points"]), default=None)
+        if top is not None and all(p["stable"] for p in br["points"] if p["value"] > top + 1e-6):
+            return float(top)
+    return fallback
 
 
 def _interp_onset(onsets: dict, mu: float) -> float:

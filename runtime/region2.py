@@ -204,7 +204,8 @@ def hopf(cfg: Config, rpm_lo: float, rpm_hi: float) -> Hopf:
     return Hopf(r, complex(ev[k]), V[:, k], x)
 
 
-def hopf_branch_start(cfg: Config, h: Hopf, amplitude_deg: float, log=None) -> dyn.OrbitPoint:
+def hopf_branch_start(cfg: Config, h: Hopf, amplitude_deg: float, log=None, tol: float = None,
+                      rtol: float = None) -> dyn.OrbitPoint:
     """The orbit born at the Hopf point with ball 1 swinging ``amplitude_deg`` about its
     balanced angle; the speed is an unknown.  Phase: ball 1's rate is 0 at t = 0.
 
@@ -214,8 +215,9 @@ def hopf_branch_start(cfg: Config, h: Hopf, amplitude_deg: float, log=None) -> d
     b1 = Rotor.of(cfg, h.rpm).balls[0]
     v = h.eigenvector / h.eigenvector[b1]
     x0 = h.x + math.radians(amplitude_deg) * v.real
-    return dyn.shoot_in_parameter(_family(cfg), x0, h.period, h.rpm, _swing_pins(cfg, amplitude_deg), tol=ORBIT_TOL,
-                                  rtol=ORBIT_RTOL, d_mu=0.05, log=log)
+    return dyn.shoot_in_parameter(_family(cfg), x0, h.period, h.rpm, _swing_pins(cfg, amplitude_deg),
+                                  tol=ORBIT_TOL if tol is None else tol, rtol=ORBIT_RTOL if rtol is None else rtol,
+                                  d_mu=0.05, log=log)
 
 
 def _family(cfg: Config):

@@ -35,7 +35,10 @@ def test_hopf_point_is_a_stability_change_of_the_balanced_branch(one, hopf):
 
 @pytest.fixture(scope="module")
 def small_orbits(one, hopf):
-    return [r2.hopf_branch_start(one, hopf, a) for a in (0.5, 1.0, 2.0)]
+    # 100x tighter than the defaults: the 0.5 deg orbit sits 0.15 rpm below the Hopf point, and at the
+    # default tolerances its speed carries an error of 0.01 rpm (7% of that gap)
+    return [r2.hopf_branch_start(one, hopf, a, tol=r2.ORBIT_TOL / 100, rtol=r2.ORBIT_RTOL / 100)
+            for a in (0.5, 1.0, 2.0)]
 
 
 def test_orbit_amplitude_vanishes_at_the_hopf_point(hopf, small_orbits):
