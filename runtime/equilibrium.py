@@ -623,8 +623,8 @@ def patterns(n_balls: int) -> list[Pattern]:
     return [Pattern(n_balls, k) for k in range(n_balls, (n_balls + 1) // 2 - 1, -1)]
 
 
-PATTERN_AMPLITUDES = 48  # signed hub amplitudes of the (a, psi) grid
-PATTERN_DIRECTIONS = 48  # directions in [0, 2 pi)
+PATTERN_AMPLITUDES = 32  # signed hub amplitudes of the (a, psi) grid
+PATTERN_DIRECTIONS = 32  # directions in [0, 2 pi)
 
 
 def _elastic_at(model, p, q, rows, z0, max_it: int = 25):
@@ -815,7 +815,7 @@ def _pattern_branch(model, p, lay: Layout, name: str) -> list[Equilibrium]:
     return _sorted(_dedupe(out, lay), lay)
 
 
-def equilibria(model, p, branch: str = "balanced", grid: int = 8) -> list[Equilibrium]:
+def equilibria(model, p, branch: str = "balanced", grid: int = 6) -> list[Equilibrium]:
     """The fixed points of ``branch`` ("none", "balanced", "merged", "opposed" or "all")."""
     lay = Layout.of(model)
     if lay.n_balls == 0:
@@ -836,7 +836,7 @@ def equilibria(model, p, branch: str = "balanced", grid: int = 8) -> list[Equili
     raise ValueError(f"unknown branch {branch!r}")
 
 
-def all_equilibria(model, p, lay: Layout, grid: int = 8) -> list[Equilibrium]:
+def all_equilibria(model, p, lay: Layout, grid: int = 6) -> list[Equilibrium]:
     """Every fixed point: the balanced state (or family), every pattern's states, then a
     deflated multistart over a grid of ball angles and rotor sheets that adds anything
     the first two missed.  Unconverged searches are never reported as success: when
