@@ -202,12 +202,14 @@ def min_damping(cfg: Config, rpm: float, c_b_max: float = 1.0, rel_tol: float = 
         raise BadRequest("min-damping needs at least two balls and a speed > 0")
     e = eqm.equilibria(model, p, "balanced")[0]
     if e.q is None:
-        return MinDamping(rpm, None, False, "no balanced equilibrium", e.gamma, e.gamma_nonlinear, e.note)
+        reason = eqm.OUT_OF_RANGE if e.note.startswith(eqm.OUT_OF_RANGE) else "no balanced equilibrium"
+        return MinDamping(rpm, None, False, reason, e.gamma, e.gamma_nonlinear, e.note)
     if not e.converged:
         raise eqm_failure(e, rpm)
     i_cb = model.parameter_names.index("c_b")
     states = e.family.states if e.family is not None else [e.q]
-    n_neutral = st.n_balls - 2 if e.family is not None else 0
+    # neutral directions along a family: N - 2, or one for the opposed-pair continuum of an imbalance-free rotor
+    n_neutral = st.n_balls - 2 if e.family is not None else (1 if e.note.startswith("continuum") else 0)
 
     def flags(c_b):
         pp = p.copy()

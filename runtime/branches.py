@@ -25,7 +25,7 @@ Example (a few seconds once the model is compiled)::
 
     from autobal.runtime.config import defaults
     res = trace(defaults().replace(blades__missing=[3]), "rpm", 9000, 9400)
-    [h["rpm"] for b in res.branches for h in b.hopf]        # about 9198.5
+    [h["value"] for b in res.branches for h in b.hopf]      # about 9198.5
 """
 
 from __future__ import annotations
@@ -117,6 +117,7 @@ class Result:
     branches: list
     model: object = field(repr=False, default=None)
     par: Parameter | None = field(repr=False, default=None)
+    failed_starts: int = 0  # fixed points whose Newton did not converge at the start values
 
     def as_dict(self) -> dict:
         """The ``branches`` JSON: every point and special point has ``value`` and ``rpm``."""
@@ -130,7 +131,7 @@ class Result:
                         "branch_points": [_special_dict(model, par, s) for s in b.branch_points],
                         "ends": b.ends})
         return {"parameter": self.parameter, "from": self.value_from, "to": self.value_to,
-                "rpm": self.rpm, "branches": out}
+                "rpm": self.rpm, "branches": out, "failed_starts": self.failed_starts}
 
 
 def _common(model, par: Parameter, value, q) -> dict:
@@ -161,9 +162,13 @@ def _unstable_count(st: eqm.Stability) -> int:
     return int(np.sum(st.eigenvalues.real > st.tolerance))
 
 
-def _crossing(st: eqm.Stability) -> complex:
-    """The eigenvalue nearest the imaginary axis (the one crossing at a located change)."""
+def _crossing(st: eqm.Stability, complex_pair: bool = False) -> complex:
+    """The eigenvalue nearest the imaginary axis (the one crossing at a located change),
+    among the complex ones for a Hopf point."""
     ev = st.eigenvalues
+    if complex_pair:
+        c = ev[np.abs(ev.imag) > 1e-9 * max(1.0, float(np.abs(ev).max()))]
+        ev = c if len(c) else ev
     return complex(ev[int(np.argmin(np.abs(ev.real)))])
 
 
@@ -187,11 +192,15 @@ class _Tracer:
         return self.model.static_residual(y[:-1], p)
 
     def J(self, y):
+        """[r_q, dr/dvalue]: the parameter column by a central difference, one-sided at a
+        bound of the key's range."""
         q, v = y[:-1], y[-1]
         p, pa, pb = self.par.p(v), self.par.p(v + self.dv), self.par.p(v - self.dv)
-        if p is None or pa is None or pb is None:
+        if p is None or (pa is None and pb is None):
             return np.full((self.n, self.n + 1), np.nan)
-        d = (self.model.static_residual(q, pa) - self.model.static_residual(q, pb)) / (2 * self.dv)
+        ra = self.model.static_residual(q, pa if pa is not None else p)
+        rb = self.model.static_residual(q, pb if pb is not None else p)
+        d = (ra - rb) / (self.dv * ((pa is not None) + (pb is not None)))
         return np.column_stack([self.model.static_jacobian(q, p), d])
 
     def point(self, pt: Point, direction: int = 1) -> BranchPoint:
@@ -201,22 +210,16 @@ class _Tracer:
         st = eqm.stability(self.model, self.par.p(v), q)
         return BranchPoint(float(v), q.copy(), st, eqm.classify(q, self.lay), float(direction * pt.t[-1]))
 
-    def special(self, a: Point, b: Point, test, kind: str | None = None) -> dict:
-        """The located point where ``test`` changes on the step a -> b; ``kind`` None means
-        "a change of the unstable count": a Hopf point if the crossing eigenvalue is
-        complex, else a real crossing ("branch_point")."""
+    def special(self, a: Point, b: Point, test, kind: str) -> dict:
+        """The located point where ``test`` changes on the step a -> b."""
         hit = self.curve.locate(a, b, test, tol=1e-12)
         q, v = hit.y[:-1], hit.y[-1]
         st = eqm.stability(self.model, self.par.p(v), q)
-        z = _crossing(st)
-        if kind is None:
-            kind = "hopf" if abs(z.imag) > 1e-6 * max(1.0, float(np.abs(st.eigenvalues).max())) else "branch_point"
         out = {"kind": kind, "value": float(v), "q": q.copy(), "max_real_eig": float(st.max_real)}
+        z = _crossing(st, complex_pair=kind == "hopf")
+        out["eigenvalue"] = [float(z.real), float(abs(z.imag))]
         if kind == "hopf":
-            out["eigenvalue"] = [float(z.real), float(abs(z.imag))]
             out["frequency_hz"] = float(abs(z.imag) / (2 * math.pi))
-        else:
-            out["eigenvalue"] = [float(z.real), 0.0]
         return out
 
     def balls_meet(self, a: Point, b: Point) -> dict:
@@ -230,34 +233,43 @@ class _Tracer:
         v = brentq(g, va, vb, xtol=1e-9 * max(1.0, abs(va))) if g(va) * g(vb) < 0 else va
         cl = eqm.clamped_rotor(self.model, self.par.p(v), self.lay)
         q = cl.q.copy()
-        q[self.lay.balls] = math.atan2(cl.target[1], cl.target[0])
+        ref = a.y[:-1][self.lay.balls]  # unwrapped like the branch's own points
+        q[self.lay.balls] = ref + np.angle(np.exp(1j * (math.atan2(cl.target[1], cl.target[0]) - ref)))
         st = eqm.stability(self.model, self.par.p(v), q)
         return {"kind": "branch_point", "value": float(v), "q": q, "max_real_eig": float(st.max_real),
                 "eigenvalue": [float(_crossing(st).real), 0.0], "note": MEET}
 
-    def run(self, y0, direction: int, branch: Branch, visited) -> str:
+    def run(self, y0, direction: int, branch: Branch) -> str:
         """Follow the curve from y0 with the parameter initially moving along ``direction``;
-        appends to ``branch`` and returns why it stopped."""
+        adds its points (in the branch's order) to ``branch`` and returns why it stopped."""
+        pts: list[BranchPoint] = []
+        try:
+            return self._run(y0, direction, branch, pts)
+        finally:
+            branch.points += pts if direction > 0 else pts[::-1]
+
+    def _run(self, y0, direction: int, branch: Branch, pts: list) -> str:
         t0 = self.curve.tangent(y0)
+        if t0 is None:
+            return f"no tangent at the start ({y0[-1]:.6g}): a singular point"
         if t0[-1] * direction < 0 or (t0[-1] == 0 and direction < 0):
             t0 = -t0
         prev = Point(np.array(y0, float), t0)
         bp_prev = self.point(prev, direction)
         count_prev = _unstable_count(bp_prev.stability)
-        pts = []
         for n, pt in enumerate(self.curve.trace(prev.y, prev.t, 0.05)):
             v = pt.y[-1]
             if v > self.hi or v < self.lo:  # land on the end of the range
                 edge = self.hi if v > self.hi else self.lo
+                if abs(edge - prev.y[-1]) <= 1e-9 * max(1.0, abs(edge)):
+                    return f"reached the end of the range at {edge:g}"
                 y = self.curve.correct(prev.y + (pt.y - prev.y) * (edge - prev.y[-1]) / (v - prev.y[-1]), prev.t,
                                        extra=lambda yy: (yy[-1] - edge, np.eye(len(yy))[-1]))
                 if y is not None:
                     pts.append(self.point(Point(y, pt.t), direction))
-                branch.points += pts if direction > 0 else pts[::-1]
                 return f"reached the end of the range at {edge:g}"
             bp = self.point(pt, direction)
             if eqm.tip_ratio(self.model, self.par.p(v), bp.q) > eqm.TIP_RANGE:
-                branch.points += pts if direction > 0 else pts[::-1]
                 return f"left the model's range (blade tips beyond {eqm.TIP_RANGE:g} L) at {v:.6g}"
             if branch.kind == "balanced" and self.lay.n_balls == 2 and \
                     eqm.clamped_rotor(self.model, self.par.p(v), self.lay).gamma > 1.0:
@@ -266,44 +278,40 @@ class _Tracer:
                 branch.branch_points.append(s)
                 st = eqm.stability(self.model, self.par.p(s["value"]), s["q"])
                 pts.append(BranchPoint(s["value"], s["q"], st, "balanced", 0.0))
-                branch.points += pts if direction > 0 else pts[::-1]
                 return f"ends at {s['value']:.6g}, where the balls meet and the balanced branch joins the merged one"
             count = _unstable_count(bp.stability)
             fold = pt.t[-1] * prev.t[-1] < 0
             if fold:
-                s = self.special(prev, pt, lambda x: x.t[-1] * prev.t[-1] > 0, "fold")
-                branch.folds.append(s)
-                th = s["q"][self.lay.balls]
-                if self.lay.n_balls >= 2 and bp_prev.kind == "balanced" and \
-                        max(eqm._circ(a, th[0]) for a in th) < 1e-3:
-                    pts.append(bp)
-                    branch.points += pts if direction > 0 else pts[::-1]
-                    s["note"] = MEET
-                    return f"ends at {s['value']:.6g}, where the balls meet and the balanced branch joins the merged one"
-            if count != count_prev:
+                branch.folds.append(self.special(prev, pt, lambda x: x.t[-1] * prev.t[-1] > 0, "fold"))
+            elif count != count_prev:
+                # an odd change is a real eigenvalue crossing, an even one a complex pair (Hopf)
                 c0 = count_prev
+                kind = "hopf" if (count - count_prev) % 2 == 0 else "branch_point"
                 s = self.special(prev, pt, lambda x: _unstable_count(
-                    eqm.stability(self.model, self.par.p(x.y[-1]), x.y[:-1])) == c0)
-                if s["kind"] == "hopf":
-                    branch.hopf.append(s)
-                elif not fold:
-                    branch.branch_points.append(s)
+                    eqm.stability(self.model, self.par.p(x.y[-1]), x.y[:-1])) == c0, kind)
+                (branch.hopf if kind == "hopf" else branch.branch_points).append(s)
             pts.append(bp)
-            if n > 8 and _near(pt.y, y0, self.scale, self.lay):
-                branch.points += pts if direction > 0 else pts[::-1]
+            if n > 8 and _passes(prev.y, pt.y, y0, self.scale, self.lay, pt.h):
                 return "closed: the branch returns to its start"
             if len(pts) > MAX_POINTS:
-                branch.points += pts if direction > 0 else pts[::-1]
                 return f"stopped after {MAX_POINTS} points at {v:.6g}"
             prev, bp_prev, count_prev = pt, bp, count
-        branch.points += pts if direction > 0 else pts[::-1]
         return f"the corrector failed at {prev.y[-1]:.6g} (no step above the minimum)"
 
 
-def _near(y, y0, scale, lay, tol: float = 1e-3) -> bool:
-    d = (y - y0) / scale
-    d[lay.balls] = np.angle(np.exp(1j * (y[lay.balls] - y0[lay.balls])))
-    return float(np.abs(d).max()) < tol
+def _passes(a, b, y0, scale, lay, h: float) -> bool:
+    """Does the step a -> b pass within half a step of y0 (scaled, angles wrapped)?"""
+    d0 = scaled_difference(y0, a, scale, lay)
+    seg = scaled_difference(b, a, scale, lay)
+    w = float(np.clip(d0 @ seg / max(float(seg @ seg), 1e-300), 0.0, 1.0))
+    return float(np.linalg.norm(d0 - w * seg)) < 0.5 * max(h, 1e-6)
+
+
+def scaled_difference(y, y_ref, scale, lay) -> np.ndarray:
+    """(y - y_ref) / scale with the ball angles' differences wrapped into (-pi, pi]."""
+    d = (np.asarray(y, float) - y_ref) / scale
+    d[lay.balls] = np.angle(np.exp(1j * (y[lay.balls] - y_ref[lay.balls]))) / scale[lay.balls]
+    return d
 
 
 def _on_branch(b: Branch, value: float, q, tracer: "_Tracer", tol: float = 1e-6) -> bool:
@@ -319,9 +327,7 @@ def _on_branch(b: Branch, value: float, q, tracer: "_Tracer", tol: float = 1e-6)
         if not res.converged:
             continue
         for qq in eqm._relabellings(q, lay):
-            d = (qq - res.q) / scale
-            d[lay.balls] = np.angle(np.exp(1j * (qq[lay.balls] - res.q[lay.balls])))
-            if float(np.abs(d).max()) < tol:
+            if float(np.abs(scaled_difference(qq, res.q, scale, lay)).max()) < tol:
                 return True
     return False
 
@@ -335,7 +341,7 @@ def trace(cfg: Config, param: str, lo: float, hi: float, rpm: float | None = Non
     par = Parameter(cfg, param, rpm)
     lay = eqm.Layout.of(model)
     values = np.linspace(lo, hi, max(2, starts))
-    seeds = []
+    seeds, failed = [], 0
     for v in values:
         p = par.p(v)
         if p is None or par.speed(v) <= 0:
@@ -343,10 +349,12 @@ def trace(cfg: Config, param: str, lo: float, hi: float, rpm: float | None = Non
         for e in eqm.equilibria(model, p, "all" if lay.n_balls else "none"):
             if e.q is not None and e.converged and e.family is None:
                 seeds.append((float(v), e))
+            elif e.q is not None and not e.converged:
+                failed += 1
         if progress:
             progress()
     if not seeds:
-        return Result(param, lo, hi, par.rpm, [], model, par)
+        return Result(param, lo, hi, par.rpm, [], model, par, failed_starts=failed)
     scale_q = eqm._coordinate_scale(model, par.p(seeds[0][0]), lay, [e.q for _, e in seeds])
     tracer = _Tracer(model, par, lo, hi, scale_q)
     branches: list[Branch] = []
@@ -355,15 +363,16 @@ def trace(cfg: Config, param: str, lo: float, hi: float, rpm: float | None = Non
             continue
         b = Branch(e.branch)
         y0 = np.concatenate([e.q, [v]])
-        low = tracer.run(y0, -1, b, None)
-        start = tracer.point(Point(y0, tracer.curve.tangent(y0)))
-        b.points.append(start)
-        high = tracer.run(y0, +1, b, None)
+        low = tracer.run(y0, -1, b)
+        t0 = tracer.curve.tangent(y0)
+        t_start = 0.0 if t0 is None else abs(float(t0[-1]))  # oriented like the high run
+        b.points.append(BranchPoint(v, e.q.copy(), e.stability, e.branch, t_start))
+        high = "closed: the branch returns to its start" if low.startswith("closed") else tracer.run(y0, +1, b)
         b.ends = [low, high]
         branches.append(b)
         if progress:
             progress()
-    return Result(param, lo, hi, par.rpm, _without_repeats(branches, tracer), model, par)
+    return Result(param, lo, hi, par.rpm, _without_repeats(branches, tracer), model, par, failed_starts=failed)
 
 
 def _without_repeats(branches: list[Branch], tracer: "_Tracer") -> list[Branch]:

@@ -398,6 +398,9 @@ def cmd_branches(args) -> int:
         if bar is not None:
             bar.close()
     payload = res.as_dict()
+    if not payload["branches"] and payload["failed_starts"]:
+        raise NumericalFailure(f"branches: no fixed point converged at the start values ({payload['failed_starts']} "
+                               "Newton runs failed)", {**payload, "converged": False})
     if args.plot:
         from .figures import bifurcation_diagram
 

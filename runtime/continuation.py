@@ -10,8 +10,6 @@ A branch that does not span the range ends where its trace ended, with the reaso
 
 from __future__ import annotations
 
-import numpy as np
-
 from . import analysis
 from . import equilibrium as eqm
 from .branches import trace
@@ -20,15 +18,17 @@ from .config import Config
 
 def _crossings(points, rpm: float):
     """States of the branch interpolated where its speed passes ``rpm``."""
-    out = []
-    for a, b in zip(points[:-1], points[1:]):
-        if a.value == rpm:
+    out, last = [], None
+    for k, a in enumerate(points):
+        if a.value == rpm and last != k - 1:  # a point on the speed (once, where two points repeat it)
             out.append(a.q)
-        elif (a.value - rpm) * (b.value - rpm) < 0:
+            last = k
+        elif a.value == rpm:
+            last = k
+        elif k + 1 < len(points) and (a.value - rpm) * (points[k + 1].value - rpm) < 0:
+            b = points[k + 1]
             w = (rpm - a.value) / (b.value - a.value)
             out.append(a.q + w * (b.q - a.q))
-    if points and points[-1].value == rpm:
-        out.append(points[-1].q)
     return out
 
 

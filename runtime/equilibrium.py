@@ -14,12 +14,11 @@ deflected; checked in the tests).  So a fixed point either
   state (up to relabelling) when gamma_nl <= 1, none above, where the ball-mass homotopy
   ends at a located fold (the balls meet).  Three or more: a family of dimension N - 2;
   or
-- has every ball on the line of the hub deflection: k balls at its angle theta and
-  N - k at theta + pi (a ``Pattern``; all together is ``merged``, 1 + 1 is ``opposed``).
-  With the balls held in a pattern, the rotor's equilibria form closed curves in
-  (rotor state, theta), with several sheets near resonance; each curve is traced by
-  pseudo-arclength continuation (``palc``) through its folds, and every zero of the ball
-  condition on it is refined by full Newton.
+- has every ball on the line of the hub deflection: k balls at its angle psi and
+  N - k at psi + pi (a ``Pattern``; all together is ``merged``, 1 + 1 is ``opposed``).
+  With the hub at a (cos psi, sin psi) and the balls in the pattern, the ball rows vanish
+  and the blades and twist are solved, which leaves the two hub rows F(a, psi): their
+  zeros are sampled on a grid of (a, psi) and refined by full Newton (``pattern_states``).
 
 ``all`` adds a deflated multistart (Farrell, Birkisson & Funke, SIAM J. Sci. Comput.
 37(4), 2015) from a grid of ball angles and rotor sheets as a safety net: it finds
@@ -275,14 +274,12 @@ class Clamped:
     """The rotor with the hub held centred, solved on the nonlinear residual.
 
     ``q``: that state, balls at zero resultant; ``force``: the hub rows there without the
-    balls (N); ``ball_force``: B with one ball's hub-row force = B (cos th, sin th);
-    ``target``: the resultant sum_k (cos th_k, sin th_k) that balances, = N gamma_nl
+    balls (N); ``target``: the resultant sum_k (cos th_k, sin th_k) that balances, = N gamma_nl
     (cos alpha, sin alpha)."""
 
     q: np.ndarray
     newton: NewtonResult
     force: np.ndarray
-    ball_force: np.ndarray
     target: np.ndarray
     gamma: float  # |target| / N: gamma_nl, the nonlinear counterpart of Eq. (26)
 
@@ -294,6 +291,8 @@ def clamped_rotor(model, p, lay: Layout) -> Clamped:
     delta, _, _ = _linear_response(model, p, q0, lay, clamp_hub=True)
     sub = Subproblem(model, q0, lay.elastic, lay.elastic)
     res = newton(sub, p, (q0 + delta)[lay.elastic])
+    if not res.converged:  # large drag deflection: continue in the speed from a tenth of it
+        res = _clamped_by_speed(model, p, sub, (q0 + delta)[lay.elastic])
     q = sub.full(res.q)
     res = NewtonResult(q, res.converged, res.residual, res.residual_raw, res.iterations, res.message)
     i1 = lay.balls[0]
@@ -311,7 +310,24 @@ def clamped_rotor(model, p, lay: Layout) -> Clamped:
         target = np.linalg.solve(B, -force)
     except np.linalg.LinAlgError:  # no ball force (standstill or massless balls)
         target = np.array([math.inf, 0.0])
-    return Clamped(q, res, force, B, target, float(np.hypot(*target)) / lay.n_balls)
+    return Clamped(q, res, force, target, float(np.hypot(*target)) / lay.n_balls)
+
+
+def _clamped_by_speed(model, p, sub: Subproblem, z0, steps: int = 10) -> NewtonResult:
+    """The hub-clamped blades and twist by natural continuation in the speed, Omega from
+    Omega / steps up to Omega (the drag and centrifugal loads grow as Omega^2); the last
+    converged state when a step fails (with converged False)."""
+    i_om = model.parameter_names.index("Omega")
+    z, res = np.array(z0, float), None
+    for k in range(1, steps + 1):
+        pp = p.copy()
+        pp[i_om] = p[i_om] * k / steps
+        r = newton(sub, pp, z)
+        if not r.converged:
+            return NewtonResult(z, False, r.residual, r.residual_raw, r.iterations,
+                                f"the hub-clamped rotor stops converging at {k / steps:.0%} of the speed")
+        z, res = r.q, r
+    return res
 
 
 def _balanced_angles(target: np.ndarray, fixed=()) -> np.ndarray | None:
@@ -324,18 +340,10 @@ def _balanced_angles(target: np.ndarray, fixed=()) -> np.ndarray | None:
     return np.array([a + h, a - h])
 
 
-def balanced_seed(model, p, lay: Layout):
-    """(q guess or None, gamma): Eq. (26) for two balls from the hub-clamped linearisation
-    (the paper's estimate; a diagnostic here, the decision is ``balanced``)."""
-    u, q = sync_force(model, p, lay)
-    gamma = float(np.hypot(*u))
-    if lay.n_balls != 2 or not gamma <= 1:
-        return None, gamma
-    alpha, half = math.atan2(u[1], u[0]), math.acos(min(1.0, gamma))
-    q = q.copy()
-    q[lay.balls] = _wrap(np.array([alpha + half, alpha - half]))
-    q[lay.hub] = 0.0
-    return q, gamma
+def linear_gamma(model, p, lay: Layout) -> float:
+    """gamma of Eq. (26) from the hub-clamped linearisation (the paper's estimate; reported,
+    never a decision: ``balanced`` decides on the nonlinear residual)."""
+    return float(np.hypot(*sync_force(model, p, lay)[0]))
 
 
 def _linear_response(model, p, q0, lay: Layout, clamp_hub: bool):
@@ -418,14 +426,20 @@ def ball_mass_continuation(model, p, lay: Layout, cl: Clamped, s_start: float) -
             a = prev if prev is not None else pt
             y = curve.correct(a.y + (pt.y - a.y) * ((a.y[-1] - 1.0) / max(a.y[-1] - pt.y[-1], 1e-300)), a.t,
                               extra=lambda yy: (yy[-1] - 1.0, np.eye(len(yy))[-1]))
-            return BallMassFold(s_start, None, None if y is None else q_of(y), n + 1)
+            return BallMassFold(s_start, None, None if y is None else q_of(y), n + 1,
+                                "" if y is not None else "the ball-mass continuation could not land on s = 1")
         if prev is not None and pt.t[-1] > 0 >= prev.t[-1]:  # s turned: a fold
             hit = curve.locate(prev, pt, lambda x: x.t[-1] > 0, tol=1e-12)
+            th = hit.y[-3:-1]
+            if _circ(th[0], th[1]) > 1e-3:
+                return BallMassFold(s_start, None, None, n + 1, "the ball-mass continuation turned where the balls "
+                                    "do not meet (not the end of the balanced branch)")
             return BallMassFold(s_start, float(hit.y[-1]), None, n + 1)
         prev = pt
         if n > 2000:
             break
-    return BallMassFold(s_start, None, None, 0, "the ball-mass continuation stopped before a fold or s = 1")
+    return BallMassFold(s_start, None, None, n + 1 if prev is not None else 0,
+                        "the ball-mass continuation stopped before a fold or s = 1")
 
 
 @dataclass
@@ -467,10 +481,14 @@ def transverse_stability(model, p, q, n_neutral: int) -> Stability:
     return Stability(ev, max_re, st.tolerance, max_re < -st.tolerance)
 
 
+FAMILY_SAMPLES = 2000  # members sampled at most (the grid per free angle shrinks with the family's dimension)
+
+
 def family_members(model, p, lay: Layout, cl: Clamped, n_sample: int = 48):
     """Balanced states of N >= 3 balls on a grid of the free angles (balls 3..N), each
     refined by Newton with those angles held; [(free angles, q, NewtonResult)]."""
     N = lay.n_balls
+    n_sample = max(3, min(n_sample, int(FAMILY_SAMPLES ** (1.0 / (N - 2)))))
     a = math.atan2(cl.target[1], cl.target[0])
     r = float(np.hypot(*cl.target))
     # ball k alone can sit where the other N - 1 still reach the remainder: |target - e^(i th)| <= N - 1
@@ -518,12 +536,17 @@ def balanced(model, p, lay: Layout) -> Equilibrium:
     """The balanced state (hub centred), or why there is none, decided on the nonlinear
     residual; ``gamma`` is Eq. (26)'s linearised estimate, reported only."""
     N = lay.n_balls
-    gamma_lin = balanced_seed(model, p, lay)[1]
+    gamma_lin = linear_gamma(model, p, lay)
     cl = clamped_rotor(model, p, lay)
     g = cl.gamma
+    ratio = tip_ratio(model, p, cl.q)
+    if ratio > TIP_RANGE:  # the blades alone deflect beyond the model's range: it cannot answer
+        return Equilibrium("balanced", None, None, False, gamma_lin, OUT_OF_RANGE + (
+            f": with the hub centred the blades' tips deflect {ratio:.3g} blade lengths "
+            f"({'converged' if cl.newton.converged else cl.newton.message})"), gamma_nonlinear=g)
     if not cl.newton.converged:
-        return Equilibrium("balanced", cl.q, cl.newton, True, gamma_lin, "the hub-clamped rotor did not converge",
-                           gamma_nonlinear=None)
+        return Equilibrium("balanced", cl.q, cl.newton, True, gamma_lin,
+                           f"the hub-clamped rotor did not converge ({cl.newton.message})", gamma_nonlinear=None)
     base = dict(gamma=gamma_lin, gamma_nonlinear=g)
     if not math.isfinite(g):
         return Equilibrium("balanced", None, None, False, note="the balls carry no force at this speed", **base)
@@ -562,10 +585,14 @@ def balanced(model, p, lay: Layout) -> Equilibrium:
 
 
 def balanced_family(model, p, lay: Layout, cl: Clamped, base: dict) -> Equilibrium:
+    if cl.gamma > 1.0:  # |sum of N unit vectors| <= N: exact, no member can exist
+        return Equilibrium("balanced", None, None, False, note=(
+            f"no balanced equilibrium: the {lay.n_balls} balls can cancel at most {lay.n_balls} times one ball's force, "
+            f"and the hub-clamped rotor needs gamma (nonlinear) = {cl.gamma:.6g} > 1 of that"), **base)
     members, (lo, hi) = family_members(model, p, lay, cl)
-    if cl.gamma > 1.0 or not members:
-        return Equilibrium("balanced", None, None, False,
-                           note=f"no balanced equilibrium: gamma (nonlinear) = {cl.gamma:.6g} > 1", **base)
+    if not members:
+        res = NewtonResult(cl.q, False, math.inf, math.inf, 0, "no member of the balanced family was constructed")
+        return Equilibrium("balanced", cl.q, res, True, note=res.message, **base)
     n_neutral = lay.n_balls - 2
     rows = []
     for combo, q, res in members:
@@ -656,9 +683,12 @@ def pattern_states(model, p, lay: Layout, pat: Pattern) -> list[Equilibrium]:
     With the hub at a (cos psi, sin psi) and the balls in the pattern at psi, the ball rows
     vanish; solving the twist and blade rows leaves the two hub rows F(a, psi) = 0 to
     satisfy.  That map is sampled on a grid of signed amplitudes (finest near a = 0, out to
-    the blade length; a < 0 is pattern N - k) and directions round the circle; every grid cell across which both components of F change sign seeds full Newton.  The
-    blades' response is continued along a from the hub-clamped state, so every sheet of the
-    rotor's response (the upper ones near resonance included) is crossed by the grid."""
+    the blade length; a < 0 is pattern N - k) and directions round the circle; every grid
+    cell across which both components of F change sign seeds full Newton.  The blades'
+    response is continued along each ray from the hub-clamped state (natural continuation in
+    a: the blades' in-range sheet; their out-of-range roots are not followed, see
+    ``tip_ratio``).  Completeness at this resolution is checked against the brute force of
+    the tests."""
     cl = clamped_rotor(model, p, lay)
     el = lay.elastic
     L = max(float(p[i]) for i, n in enumerate(model.parameter_names) if n.startswith("L_")) \
@@ -721,6 +751,7 @@ def wrap_degrees(a):
 
 
 HUB_TOL = 1e-9  # m: a hub this close to the centre is balanced
+OUT_OF_RANGE = "outside the model's range"  # the start of a note: this model cannot answer there
 TIP_RANGE = 0.5  # |blade tip deflection| / blade length beyond which a state is outside the model's range
 
 
@@ -824,13 +855,12 @@ def equilibria(model, p, branch: str = "balanced", grid: int = 6) -> list[Equili
         raise ValueError("branch 'none' needs a model without balls")
     if branch == "balanced":
         return [balanced(model, p, lay)]
-    if branch == "merged":
-        return _pattern_branch(model, p, lay, "merged")
-    if branch == "opposed":
-        if lay.n_balls != 2:
+    if branch in ("merged", "opposed"):
+        if branch == "opposed" and lay.n_balls != 2:
             return [Equilibrium("opposed", None, None, False, note="needs exactly two balls")]
-        out = _pattern_branch(model, p, lay, "opposed")
-        return out or [Equilibrium("opposed", None, None, False, note="no opposed equilibrium found on the traced curves")]
+        return _pattern_branch(model, p, lay, branch) or [Equilibrium(
+            branch, None, None, False, note=f"no {branch} state in the model's range: the pattern's (a, psi) grid has no "
+                                            "zero of the hub rows (see docs/fixed_points.md, Section 4)")]
     if branch == "all":
         return all_equilibria(model, p, lay, grid)
     raise ValueError(f"unknown branch {branch!r}")
@@ -883,12 +913,14 @@ def all_equilibria(model, p, lay: Layout, grid: int = 6) -> list[Equilibrium]:
         e.note = "found by the deflated multistart (not on a traced pattern curve)"
         found.append(e)
         defl.known += _relabellings(e.q, lay)
+    unconverged_balanced = [b] if b.q is not None and not b.converged else []
     if not found and failures:
         best = min(failures, key=lambda e: e.newton.residual)
-        best.branch = "balanced" if best is b else "other"
-        best.note = "no fixed point converged; this is the closest failed search"
-        return [best] + absent
-    return _sorted(found, lay) + absent
+        if best is not b:
+            best.branch = "other"
+            best.note = "no fixed point converged; this is the closest failed search"
+        return [best] + ([b] if unconverged_balanced and best is not b else []) + absent
+    return unconverged_balanced + _sorted(found, lay) + absent
 
 
 def _relabellings(q, lay: Layout) -> list[np.ndarray]:

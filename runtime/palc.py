@@ -56,22 +56,27 @@ class Curve:
         rs[rs == 0] = 1.0
         return rs
 
-    def tangent(self, y, prev=None) -> np.ndarray:
-        """Unit null vector of dH/dz at y, oriented along ``prev`` (if given)."""
+    def tangent(self, y, prev=None) -> np.ndarray | None:
+        """Unit null vector of dH/dz at y, oriented along ``prev`` (if given); None where the
+        Jacobian is not finite."""
         Jz = self.J(y) * self.scale[None, :]
         Jz = Jz / self._rows(Jz)[:, None]
-        if prev is None:
-            _, _, vt = np.linalg.svd(Jz)
-            t = vt[-1]
-        else:
+        if not np.all(np.isfinite(Jz)):
+            return None
+        t = None
+        if prev is not None:
             A = np.vstack([Jz, prev[None, :]])
             b = np.zeros(len(prev))
             b[-1] = 1.0
             try:
                 t = np.linalg.solve(A, b)
             except np.linalg.LinAlgError:
-                _, _, vt = np.linalg.svd(Jz)
-                t = vt[-1]
+                t = None
+        if t is None or not np.all(np.isfinite(t)):
+            try:
+                t = np.linalg.svd(Jz)[2][-1]
+            except np.linalg.LinAlgError:
+                return None
         t = t / np.linalg.norm(t)
         if prev is not None and float(t @ prev) < 0:
             t = -t
@@ -102,8 +107,11 @@ class Curve:
             y = y + dz * self.scale
             if np.abs(dz).max() < 1e-13 * (1 + np.abs(y / self.scale).max()):
                 break
-        Hy = self.H(y)
-        if np.all(np.isfinite(Hy)) and np.abs(Hy / self._rows(self.J(y))).max() < 1e3 * CORRECTOR_TOL:
+        Hy, Jy = self.H(y), self.J(y)
+        g = float(t @ (y / self.scale - z_pred)) if extra is None else extra(y)[0]
+        g_scale = 1.0 if extra is None else max(1.0, float(np.abs(y).max()))
+        if np.all(np.isfinite(Hy)) and np.all(np.isfinite(Jy)) and \
+                np.abs(Hy / self._rows(Jy)).max() < 1e3 * CORRECTOR_TOL and abs(g) < 1e-9 * g_scale:
             return y
         return None
 
@@ -113,14 +121,17 @@ class Curve:
         if y is None:
             return None
         t = self.tangent(y, pt.t)
-        if float(t @ pt.t) < math.cos(MAX_TURN):
+        if t is None or float(t @ pt.t) < math.cos(MAX_TURN):
             return None
         return Point(y, t, h)
 
     def trace(self, y0, t0, h0: float):
         """Accepted points from y0 along t0 (t0 in z), the step adapting between h_min and
         h_max; ends when a step cannot be taken even at h_min."""
-        pt = Point(np.asarray(y0, float), self.tangent(np.asarray(y0, float), np.asarray(t0, float)))
+        t = self.tangent(np.asarray(y0, float), np.asarray(t0, float))
+        if t is None:
+            return
+        pt = Point(np.asarray(y0, float), t)
         h = h0
         while True:
             nxt = self.step(pt, h)

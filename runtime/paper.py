@@ -265,14 +265,16 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
     ]
     gamma_cd = {float(cd): float(np.nanmax(row)) for cd, row in zip(g.map_drags, map_cd["gamma"])}
     # existence by the linearised gamma of Eq. (26), as the previous version decided it, against the nonlinear verdict
-    fig13_changed = int(np.sum((map_cd["gamma_linear"] > 1) != (map_cd["reason"] == 1)))
+    in_range = map_cd["reason"] != 3
+    fig13_changed = int(np.sum(((map_cd["gamma_linear"] > 1) != (map_cd["reason"] == 1)) & in_range))
+    fig13_out = int(np.sum(~in_range))
     fig13_cells = int(map_cd["reason"].size)
     scale = 0.086 / mu_design
     onset_scaled = {mu: _interp_onset(onsets, mu / scale) for mu in (0.10, 0.14)}
     explanations = explain(rows, dict(rigid=rigid_crossing(cfg), ph_no=ph_no, ph_ab=ph_ab, onset_scaled=onset_scaled,
                                       scale=scale, gamma_cd=gamma_cd, vanish=vanish, lc=(lc_mean, lc_ci), no_ab_7500=pt7))
     context = dict(rows=rows, comparison=comparison, explanations=explanations, gamma_cd=gamma_cd,
-                   fig13_changed=fig13_changed, fig13_cells=fig13_cells,
+                   fig13_changed=fig13_changed, fig13_cells=fig13_cells, fig13_out=fig13_out,
                    onset_scaled=onset_scaled, mu_scale=scale, figs={k: Path(v).name for k, v in figs.items()}, fine=fine,
                    growth=growth, vanish=vanish, ranges_l=ranges_l, ranges_u=ranges_u, ranges_ii=ranges_ii,
                    crossing=crossing, peak=peak, f0=f0, onsets=onsets, mu_design=mu_design,

@@ -156,12 +156,13 @@ def cb_map(cfgs: list[Config], rpms, c_b_max: float = 1.0, executor: str = "proc
     """c_b* over (parameter value, speed): one piece per parameter value (a map row).
 
     Returns c_b (n_values x n_speeds; NaN where no c_b works), reason codes
-    (0 possible, 1 no balanced equilibrium, 2 unstable for every c_b), ``gamma`` (the
+    (0 possible, 1 no balanced equilibrium, 2 unstable for every c_b, 3 outside the model's
+    range: the blades' drag deflection beyond half their length), ``gamma`` (the
     nonlinear one, which decides existence) and ``gamma_linear`` (Eq. 26, reported).
     """
     analysis.model_of(cfgs[0].structure)
     rows = run_pieces(_map_row, [(c, list(map(float, rpms)), c_b_max) for c in cfgs], executor)
-    code = {"": 0, "no balanced equilibrium": 1, "unstable for every c_b": 2}
+    code = {"": 0, "no balanced equilibrium": 1, "unstable for every c_b": 2, eqm.OUT_OF_RANGE: 3}
     return {"rpm": np.asarray(rpms, float),
             "c_b": np.array([[v[0] for v in r] for r in rows]),
             "reason": np.array([[code[v[1]] for v in r] for r in rows]),

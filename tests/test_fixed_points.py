@@ -95,10 +95,55 @@ def test_absent_only_at_a_located_fold_of_the_ball_mass_continuation():
         pp = p.copy()
         pp[i_mb] *= factor * fold.s_fold
         b = eqm.equilibria(model, pp, "balanced")[0]
-        assert (b.q is not None and b.converged) == exists, (factor, b.note)
+        if not exists:
+            assert b.q is None and not b.exists and "folds" in b.note, b.note
+            continue
+        assert b.q is not None and b.converged, (factor, b.note)
         if exists:
             assert math.hypot(b.q[0], b.q[1]) < 1e-12
             assert eqm._circ(b.q[lay.balls[0]], b.q[lay.balls[1]]) < 0.1  # nearly together near the fold
+
+
+def test_a_failed_continuation_is_not_an_absence(monkeypatch):
+    """Where the ball-mass continuation locates no fold, the balanced branch is reported as
+    not converged (exit 3 on the command line), never as absent."""
+    cfg, model, p, lay = _setup(15000.0, blades__missing=[3], autobalancer__ball_diameter=0.010)
+    monkeypatch.setattr(eqm, "ball_mass_continuation",
+                        lambda *a, **k: eqm.BallMassFold(2.0, None, None, 3, "stopped (test)"))
+    e = eqm.equilibria(model, p, "balanced")[0]
+    assert e.exists and e.q is not None and not e.converged
+
+
+def test_deflation_step_is_the_newton_step_of_the_deflated_residual(rng):
+    """Farrell et al.'s deflated Newton step, against Newton on M(x) r(x) by finite differences."""
+    scale = np.array([1.0, 2.0, 1.0])
+    known = [np.array([0.3, -0.2, 0.1]), np.array([-1.0, 0.5, 2.0])]
+    d = eqm.Deflation(scale, [2], [k.copy() for k in known])
+    A = rng.normal(size=(3, 3)) + 3 * np.eye(3)
+    r = lambda x: A @ x - np.array([1.0, 0.5, -0.2])
+    x = np.array([0.7, 0.1, -0.4])
+    G = lambda x: d.factor(x) * r(x)
+    h = 1e-7
+    JG = np.column_stack([(G(x + h * e) - G(x - h * e)) / (2 * h) for e in np.eye(3)])
+    expected = np.linalg.solve(JG, -G(x))
+    got = d.scale_step(x, np.linalg.solve(A, -r(x)))
+    assert np.allclose(got, expected, rtol=1e-6, atol=1e-9)
+    # M by its formula, with the angle difference wrapped
+    e = [(x - k) / scale for k in known]
+    for ei, k in zip(e, known):
+        ei[2] = np.angle(np.exp(1j * (x[2] - k[2]))) / scale[2]
+    assert d.factor(x) == pytest.approx(np.prod([1 / (ei @ ei) + 1 for ei in e]), rel=1e-12)
+
+
+def test_deflated_newton_leaves_a_known_root(rng):
+    """Started next to a known root, deflated Newton converges to another root or none."""
+    cfg, model, p, lay = _setup(7500.0, blades__missing=[3])
+    found = [e for e in eqm.equilibria(model, p, "all") if e.converged]
+    scale = eqm._coordinate_scale(model, p, lay, [e.q for e in found])
+    for e in found:
+        d = eqm.Deflation(scale, lay.balls, [e.q.copy()])
+        res = eqm.newton(model, p, e.q + 1e-4 * scale * rng.normal(size=lay.n_dof), deflation=d)
+        assert not (res.converged and eqm._same(eqm._finish(model, p, "?", res.q, lay).q, e.q, lay))
 
 
 def test_one_ball_balances_only_at_gamma_one():
@@ -138,8 +183,8 @@ def test_all_finds_every_brute_force_state(balls, rpm):
             ref = np.array([np.cos(f.q[lay.balls]).sum(), np.sin(f.q[lay.balls]).sum()])
             assert np.abs(res - ref).max() < 1e-8
             lo, hi = f.family.ranges_deg[0]
-            assert any(np.degrees(np.angle(np.exp(1j * (t - math.radians((lo + hi) / 2))))) <= (hi - lo) / 2 + 1e-6
-                       for t in q[lay.balls])
+            mid = math.radians((lo + hi) / 2)
+            assert all(abs(np.degrees(np.angle(np.exp(1j * (t - mid))))) <= (hi - lo) / 2 + 1e-6 for t in q[lay.balls])
             continue
         assert any(eqm._same(e.q, q, lay) for e in isolated), \
             f"missing: balls {np.degrees(q[lay.balls])}, load {bruteforce.hub_load(model, p, q):.4g} N"
@@ -271,7 +316,7 @@ def test_every_fold_is_a_limit_point(paper_branches):
 
 
 def test_balanced_branch_ends_at_the_fold_where_the_balls_meet():
-    """c_d = 0.2: the aerodynamic imbalance grows with the speed until the balls cannot
+    """c_d = 0.3: the aerodynamic imbalance grows with the speed until the balls cannot
     cancel it; the balanced branch (continued in rpm) folds where they meet, and above
     that speed ``equilibrium`` reports it absent, with the ball-mass fold."""
     from autobal.runtime import branches as brm
