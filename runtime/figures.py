@@ -208,10 +208,10 @@ def cb_map(data, values, ylabel, title, path, extra_line=None, log_y=False) -> P
         ax.annotate(extra_line[1], (xe[-1], extra_line[0]), xytext=(-4, 3), textcoords="offset points",
                     ha="right", va="bottom", color="tab:red", fontsize=8)
     handles = [Patch(facecolor="white", edgecolor="0.35", hatch="///", label="unstable for every c_b <= 1 kg/s"),
-               Patch(facecolor="white", edgecolor="0.35", hatch="xx", label="no balanced equilibrium (nonlinear: the balanced branch folds)"),
-               Patch(facecolor="white", edgecolor="0.35", hatch="..", label="outside the model's range (blade tips > L/2)")]
+               Patch(facecolor="white", edgecolor="0.35", hatch="xx", label="no balanced equilibrium (its branch folds)"),
+               Patch(facecolor="white", edgecolor="0.35", hatch="..", label="outside the model's range (tips > L/2)")]
     handles = [h for h, code in zip(handles, (2, 1, 3)) if np.any(data["reason"] == code)] or handles[:2]
-    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=7, frameon=False)
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize=7, frameon=False)
     ax.set_xlim(xe[0], xe[-1])
     ax.set_ylim(ye[0], ye[-1])
     if log_y:
