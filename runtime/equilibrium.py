@@ -131,6 +131,7 @@ def newton(model, p, q0, max_it: int = NEWTON_MAX_IT, deflation: "Deflation | No
     root of r itself.
     """
     q = np.array(q0, dtype=float)
+    alpha_min = 1e-6 if deflation is None else 1e-2  # a deflated multistart seed is not worth long line searches
     r = model.static_residual(q, p)
     J = model.static_jacobian(q, p)
     scale = np.abs(J).max(axis=1)
@@ -152,14 +153,14 @@ def newton(model, p, q0, max_it: int = NEWTON_MAX_IT, deflation: "Deflation | No
             q_new = q + alpha * step
             r_new = model.static_residual(q_new, p)
             m_new = merit(r_new, q_new)
-            if m_new <= (1 - 1e-4 * alpha) * m0 or alpha < 1e-6:
+            if m_new <= (1 - 1e-4 * alpha) * m0 or alpha < alpha_min:
                 break
             alpha *= 0.5
         q, r, m0 = q_new, r_new, m_new
         plain = float(np.max(np.abs(r) / scale))
         if np.all(np.abs(alpha * step) <= STEP_TOL * (1 + np.abs(q))) and plain < RESIDUAL_TOL:
             return NewtonResult(q, True, plain, float(np.abs(r).max()), it)
-        if alpha < 1e-6 and m_new > 0:
+        if alpha < alpha_min and m_new > 0:
             message = "line search failed"
         J = model.static_jacobian(q, p)
     return NewtonResult(q, False, float(np.max(np.abs(r) / scale)), float(np.abs(r).max()), max_it,
@@ -841,7 +842,7 @@ def _pattern_branch(model, p, lay: Layout, name: str) -> list[Equilibrium]:
     out = []
     for e in found:
         e.branch = classify(e.q, lay)
-        if e.branch == name:
+        if e.branch == name and tip_ratio(model, p, e.q) <= TIP_RANGE:
             out.append(e)
     return _sorted(_dedupe(out, lay), lay)
 
@@ -867,10 +868,12 @@ def equilibria(model, p, branch: str = "balanced", grid: int = 6) -> list[Equili
 
 
 def all_equilibria(model, p, lay: Layout, grid: int = 6) -> list[Equilibrium]:
-    """Every fixed point: the balanced state (or family), every pattern's states, then a
-    deflated multistart over a grid of ball angles and rotor sheets that adds anything
-    the first two missed.  Unconverged searches are never reported as success: when
-    nothing converges, the best failure is returned (converged False)."""
+    """Every fixed point in the model's range (``tip_ratio`` <= ``TIP_RANGE``): the balanced
+    state (or family), every pattern's states, then a deflated multistart over a grid of
+    ball angles and rotor states that adds anything the first two missed.  Roots outside
+    the range that a search meets are dropped (and deflated).  Unconverged searches are
+    never reported as success: when nothing converges, the best failure is returned
+    (converged False)."""
     b = balanced(model, p, lay)
     found: list[Equilibrium] = [b] if b.q is not None and b.converged else []
     absent = [b] if b.q is None else []
@@ -880,12 +883,13 @@ def all_equilibria(model, p, lay: Layout, grid: int = 6) -> list[Equilibrium]:
             e.branch = classify(e.q, lay)
             found.append(e)
     found = _dedupe(found, lay)
+    defl_out = [e.q for e in found if e.family is None and tip_ratio(model, p, e.q) > TIP_RANGE]
+    found = [e for e in found if e.family is not None or tip_ratio(model, p, e.q) <= TIP_RANGE]
     # safety net: deflated Newton from a grid of ball angles, rotor at rest and on the sheets
     scale = _coordinate_scale(model, p, lay, [e.q for e in found] or [np.zeros(lay.n_dof)])
     defl = Deflation(scale, lay.balls)
-    for e in found:
-        if e.family is None:
-            defl.known += _relabellings(e.q, lay)
+    for q in [e.q for e in found if e.family is None] + defl_out:
+        defl.known += _relabellings(q, lay)
     angles = np.linspace(0, 2 * np.pi, grid, endpoint=False)
     # rotors: at rest and the most deflected state found (its blades on the upper sheet)
     rotors = [np.zeros(lay.n_dof)]
@@ -908,9 +912,11 @@ def all_equilibria(model, p, lay: Layout, grid: int = 6) -> list[Equilibrium]:
         e.branch = classify(e.q, lay)
         if e.branch == "balanced" and b.converged and (b.family is not None or b.note.startswith("continuum")):
             continue  # a member of the family reported above
+        if tip_ratio(model, p, e.q) > TIP_RANGE:
+            continue  # a root of the truncated blade kinematics (docs/fixed_points.md, Section 3)
         if any(_same(e.q, f.q, lay) for f in found if f.family is None):
             continue
-        e.note = "found by the deflated multistart (not on a traced pattern curve)"
+        e.note = "found by the deflated multistart (not by the pattern grid)"
         found.append(e)
         defl.known += _relabellings(e.q, lay)
     unconverged_balanced = [b] if b.q is not None and not b.converged else []

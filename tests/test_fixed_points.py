@@ -188,9 +188,10 @@ def test_all_finds_every_brute_force_state(balls, rpm):
             continue
         assert any(eqm._same(e.q, q, lay) for e in isolated), \
             f"missing: balls {np.degrees(q[lay.balls])}, load {bruteforce.hub_load(model, p, q):.4g} N"
-    # and nothing reported is spurious: every state solves the residual
+    # and nothing reported is spurious: every state solves the residual, within the model's range
     for e in found:
         assert np.abs(model.static_residual(e.q, p)).max() < 1e-6
+        assert eqm.tip_ratio(model, p, e.q) <= eqm.TIP_RANGE
 
 
 def test_multistart_does_not_collapse_onto_one_basin():
