@@ -124,23 +124,36 @@ def write(emission: Emission, directory: Path, replace: bool = False) -> Path:
 
 
 class BuildError(RuntimeError):
-    """The C compiler failed (message holds its stderr)."""
+    """The C compiler failed (message holds its stderr); ``crashed`` when it died of a signal
+    or could not write its output (an environment failure, not a compile error)."""
+
+    def __init__(self, message: str, crashed: bool = False):
+        super().__init__(message)
+        self.crashed = crashed
 
 
-def build(source_dir: Path, out_dir: Path, source_key: str, cc: str = "gcc", flags=None) -> Path:
-    """Compile ``source_dir``'s C into ``out_dir/libautobal_model.so``, atomically.
+def build(source_dir: Path, out_dir: Path, source_key: str, cc: str = "gcc", flags=None,
+          c_source: bytes | None = None) -> Path:
+    """Compile ``source_dir``'s C (or the bytes ``c_source``, already verified by the caller)
+    into ``out_dir/libautobal_model.so``, atomically.
 
+    The C is copied into the private staging directory and compiled from there, so the
+    library is built from exactly the bytes whose hash enters its binary key.
     Returns ``out_dir``.  Raises ``BuildError`` when the compiler fails.
     """
     flags = list(DEFAULT_CFLAGS if flags is None else flags)
     out_dir = Path(out_dir)
+    c_bytes = keys.read_regular(Path(source_dir) / C_SOURCE) if c_source is None else bytes(c_source)
     with keys.staging_directory(out_dir) as tmp:
-        lib = tmp / LIBRARY
-        cmd = [cc, *flags, "-shared", "-o", str(lib), str(Path(source_dir) / C_SOURCE), "-lm"]
+        lib, c_copy = tmp / LIBRARY, tmp / C_SOURCE
+        c_copy.write_bytes(c_bytes)
+        cmd = [cc, *flags, "-shared", "-o", str(lib), str(c_copy), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
+        c_copy.unlink()
         if proc.returncode != 0:
-            raise BuildError(f"{cc} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}")
-        inputs = keys.binary_inputs(source_key, cc, flags)
+            crashed = proc.returncode < 0 or "No space left on device" in proc.stderr
+            raise BuildError(f"{cc} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}", crashed)
+        inputs = keys.binary_inputs(source_key, cc, flags, keys.sha256_bytes(c_bytes))
         manifest = {"kind": "autobal-binary", "binary_key": keys.key_of(inputs), "inputs": inputs,
                     "files": {LIBRARY: keys.sha256_file(lib)}}
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")

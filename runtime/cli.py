@@ -2,7 +2,8 @@
 
 Exit status: 0 success; 2 a user error (one line on stderr, nothing on stdout, no
 files); 3 a numerical failure (one line on stderr; with --json the object is still
-printed, with "converged": false on what failed).
+printed, with "converged": false on what failed); 4 an environment failure (disk full,
+compiler crashed, scheduler unreachable; one line); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -10,13 +11,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import warnings
 from pathlib import Path
 
 from . import config as config_mod
+from .errors import EnvironmentFailure, SettingError
 
-EXIT_USER, EXIT_NUMERIC = 2, 3
+EXIT_USER, EXIT_NUMERIC, EXIT_ENVIRONMENT = 2, 3, 4
 
 
 class UserError(Exception):
@@ -125,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("compare-paper", help="compare the derived matrices with the appendix as printed")
     c.add_argument("--out", default="out/paper", help="output directory (default out/paper)")
     c.set_defaults(func=cmd_compare_paper)
+    _add_cache_command(sub)
     from . import commands
 
     commands.add_commands(sub)
@@ -153,9 +157,12 @@ def main(argv=None) -> int:
                     if text not in seen:  # one line per distinct warning
                         seen.add(text)
                         print(f"autobal: warning: {text}", file=sys.stderr)
-    except (UserError, config_mod.ConfigError) as e:
+    except (UserError, config_mod.ConfigError, SettingError) as e:
         print(f"autobal: error: {_line(e)}", file=sys.stderr)
         return EXIT_USER
+    except EnvironmentFailure as e:
+        print(f"autobal: environment failure: {_line(e)}", file=sys.stderr)
+        return EXIT_ENVIRONMENT
     except NumericalFailure as e:
         if e.payload is not None:
             _print_json(e.payload)
@@ -175,6 +182,68 @@ def main(argv=None) -> int:
             raise
         print(f"autobal: error: {_line(e)}", file=sys.stderr)
         return EXIT_USER
+    except OSError as e:  # the machine: disk full, I/O error, a file system that refuses
+        where = f" ({e.filename})" if getattr(e, "filename", None) else ""
+        print(f"autobal: environment failure: {_line(e.strerror or e)}{_line(where)}", file=sys.stderr)
+        return EXIT_ENVIRONMENT
+
+
+# -- cache ------------------------------------------------------------------------------------------
+
+
+def _tree_size(path: Path) -> int:
+    total = 0
+    for dirpath, _, files in os.walk(path):
+        for f in files:
+            try:
+                total += os.lstat(os.path.join(dirpath, f)).st_size
+            except OSError:
+                pass
+    return total
+
+
+def cmd_cache(args) -> int:
+    """``cache list``: every artifact directory with its size; ``cache clean``: remove them all
+    (and stale staging directories), leaving the cache root itself and anything else in it."""
+    from ..derive import keys
+    from .loader import cache_dir, secure_root
+
+    root = secure_root()
+    rows, removed, kept = [], 0, 0
+    for sub in ("src", "bin"):
+        d = cache_dir(sub)  # also removes the staging directories of killed builds
+        for entry in sorted(os.scandir(d), key=lambda e: e.name):
+            path = Path(entry.path)
+            if args.action == "clean":
+                if keys._stage_pid(entry.name) is not None:
+                    kept += 1  # held by a live build
+                    continue
+                keys.remove_entry(path)
+                removed += 1
+            else:
+                kind = "link (ignored)" if entry.is_symlink() else ("staging" if entry.name.startswith(".") else sub)
+                rows.append({"path": str(path), "kind": kind, "bytes": _tree_size(path) if entry.is_dir(follow_symlinks=False) else 0})
+    if args.action == "clean":
+        payload = {"root": str(root), "removed": removed, "kept_in_use": kept}
+        text = f"{root}: removed {removed} artifact directories" + (f" ({kept} in use by a running build kept)" if kept else "")
+    else:
+        payload = {"root": str(root), "entries": rows, "bytes": sum(r["bytes"] for r in rows)}
+        text = "\n".join([f"cache {root}"] + [f"  {r['bytes'] / 1e6:8.2f} MB  {r['kind']:5s}  {r['path']}" for r in rows]
+                         + [f"  {payload['bytes'] / 1e6:8.2f} MB in {len(rows)} entries"])
+    if args.json:
+        _print_json(payload)
+    else:
+        print(text)
+    return 0
+
+
+def _add_cache_command(sub) -> None:
+    k = sub.add_parser("cache", help="list or clean the artifact cache ($AUTOBAL_CACHE_DIR, else "
+                                     "$XDG_CACHE_HOME/autobal, else ~/.cache/autobal)")
+    k.add_argument("action", choices=("list", "clean"), help="list: show the artifacts and their sizes; "
+                                                             "clean: remove them (they are rebuilt on demand)")
+    k.add_argument("--json", action="store_true", help="print one JSON object")
+    k.set_defaults(func=cmd_cache)
 
 
 if __name__ == "__main__":  # pragma: no cover

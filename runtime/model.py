@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..derive.registry import ARGUMENTS, REGISTRY, sizes as registry_sizes
+from .errors import EnvironmentFailure
 
 _int = ctypes.c_longlong  # casadi_int of the generated code
 _real_p = ctypes.POINTER(ctypes.c_double)
@@ -120,8 +121,8 @@ class VMFunction:
 class RuntimeModel:
     """A loaded model of one structure (see the module docstring)."""
 
-    class Corrupt(RuntimeError):
-        pass
+    class Corrupt(EnvironmentFailure):
+        """An artifact that changed after it was checked, or will not load: exit 4 if it persists."""
 
     def __init__(self, structure, table: dict, functions: dict, source_dir: Path, library: Path | None, report):
         self.structure = structure
@@ -151,7 +152,8 @@ class RuntimeModel:
         return self.coordinates.index(coordinate)
 
     def casadi_function(self, name: str):
-        """A casadi.Function of registry function ``name`` (compiled via ``external`` if built)."""
+        """A casadi.Function of registry function ``name`` (compiled via ``external`` if built, from
+        the same private verified copy that ctypes loaded)."""
         import casadi as ca
 
         if self.library is not None:
@@ -160,26 +162,40 @@ class RuntimeModel:
 
     @classmethod
     def open(cls, structure, source_dir: Path, binary_dir: Path | None, report) -> "RuntimeModel":
-        table = json.loads((Path(source_dir) / "parameters.json").read_text())
-        sz = table["sizes"]
-        size_of = registry_sizes(sz["n_dof"], sz["n_par"], sz["n_blades"])
-        functions = {}
-        library = None
-        if binary_dir is not None:
-            library = Path(binary_dir) / "libautobal_model.so"
-            lib = ctypes.CDLL(str(library))
-            for spec in REGISTRY:
-                functions[spec.name] = CFunction(lib, spec.name, [size_of[ARGUMENTS[a][0]] for a in spec.inputs])
-        else:
-            for spec in REGISTRY:
-                functions[spec.name] = VMFunction(_deserialize(source_dir, spec.name))
+        """Every file read here is checked against its manifest as it is read (``loader.read_artifact``);
+        the library is loaded from a private copy of the verified bytes (``loader.private_library``)."""
+        from .loader import ArtifactCorrupt, private_library, read_artifact
+
+        try:
+            table = json.loads(read_artifact(Path(source_dir), ["parameters.json"])["parameters.json"])
+            sz = table["sizes"]
+            size_of = registry_sizes(sz["n_dof"], sz["n_par"], sz["n_blades"])
+            functions = {}
+            library = None
+            if binary_dir is not None:
+                library = private_library(Path(binary_dir))
+                lib = ctypes.CDLL(str(library))
+                for spec in REGISTRY:
+                    functions[spec.name] = CFunction(lib, spec.name, [size_of[ARGUMENTS[a][0]] for a in spec.inputs])
+            else:
+                for spec in REGISTRY:
+                    functions[spec.name] = VMFunction(_deserialize(source_dir, spec.name))
+        except (ArtifactCorrupt, OSError, ValueError, KeyError, TypeError) as e:
+            raise cls.Corrupt(str(e).splitlines()[0][:200] if str(e) else type(e).__name__) from None
+        except AttributeError as e:  # a library without the registry's symbols
+            raise cls.Corrupt(f"library lacks a registry symbol ({str(e).splitlines()[0][:200]})") from None
         return cls(structure, table, functions, Path(source_dir), library, report)
 
 
 def _deserialize(source_dir: Path, name: str):
     import casadi as ca
 
-    text = (Path(source_dir) / f"{name}.casadi").read_text()
+    from .loader import ArtifactCorrupt, read_artifact
+
+    try:
+        text = read_artifact(Path(source_dir), [f"{name}.casadi"])[f"{name}.casadi"].decode()
+    except (ArtifactCorrupt, UnicodeDecodeError) as e:
+        raise RuntimeModel.Corrupt(f"{name}.casadi: {e}") from None
     payload = "\n".join(line for line in text.splitlines() if not line.startswith("#"))
     try:
         return ca.Function.deserialize(payload)
