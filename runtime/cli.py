@@ -132,6 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     from . import commands
 
     commands.add_commands(sub)
+    _add_strict(sub)
     return p
 
 
@@ -149,6 +150,7 @@ def main(argv=None) -> int:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
+                _plausibility(args)
                 return args.func(args)
             finally:
                 seen = set()
@@ -244,6 +246,43 @@ def _add_cache_command(sub) -> None:
                                                              "clean: remove them (they are rebuilt on demand)")
     k.add_argument("--json", action="store_true", help="print one JSON object")
     k.set_defaults(func=cmd_cache)
+
+
+# -- plausibility ------------------------------------------------------------------------------------
+
+
+class PlausibilityWarning(UserWarning):
+    """A value far outside this field's usual ranges (a unit slip?); an error with --strict."""
+
+
+def _add_strict(sub) -> None:
+    for parser in sub.choices.values():
+        if any("--config" in a.option_strings for a in parser._actions):
+            parser.add_argument("--strict", action="store_true",
+                                help="treat implausible values (lengths over 1 m, densities outside 100-30000 kg/m^3, "
+                                     "speeds over 10x the blades' first bending mode) as errors, not warnings")
+
+
+def _plausibility(args) -> None:
+    """Warn (stderr, exit status unchanged) about implausible config values and speeds; with
+    --strict they are user errors.  A config that does not load is left to the verb."""
+    if not hasattr(args, "strict"):
+        return
+    try:
+        cfg = _config(getattr(args, "config", None))
+    except config_mod.ConfigError:
+        return
+    rpms = []
+    for name in ("rpm", "rpm_from", "rpm_to"):
+        try:
+            rpms.append(float(getattr(args, name, None)))
+        except (TypeError, ValueError):
+            pass
+    problems = config_mod.implausible(cfg, [r for r in rpms if math.isfinite(r)])
+    if problems and args.strict:
+        raise UserError(f"{problems[0]} (refused under --strict)")
+    for text in problems:
+        warnings.warn(f"{text}; --strict makes this an error", PlausibilityWarning)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -10,7 +10,11 @@ or the allowed range).
 from __future__ import annotations
 
 import difflib
+import errno
 import math
+import os
+import re
+import stat
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -18,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from ..derive.keys import read_fd
 from ..derive.structure import Structure, StructureError
 from ..derive.symbols import BLADE_PARAMETERS, GLOBAL_PARAMETERS
 
@@ -29,6 +34,12 @@ class ConfigError(ValueError):
 # (section, key) -> (default, kind, check, range text)
 POSITIVE, NONNEG, ANY, FRACTION = "positive", "nonneg", "any", "fraction"
 MAX_MAGNITUDE = 1e15  # no SI value of this model comes near; beyond it the arithmetic overflows
+#: The largest ``length_loss`` fraction: a stub shorter than 5 % of the blade is too stiff to
+#: model.  Its bending modes scale as 1/L^2 (400 times the intact blade's at this limit, with
+#: Kelvin-Voigt damping rates of 1/L^4), so the linearisation spans 1e9 in 1/s and beyond this
+#: the eigenvalues are numerical noise; such a blade is as good as lost: name it in ``missing``.
+MAX_LENGTH_LOSS = 0.95
+SHOWN_CHARS = 60  # a key or value echoed in an error is cut to this many characters
 
 
 @dataclass(frozen=True)
@@ -75,7 +86,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "loss_factor": Key(1e-5, "float", NONNEG, doc="xi, s"),
         "drag": Key(0.05, "float", NONNEG, doc="c_d, kg/m^2"),
         "missing": Key((), "blade_list", doc="blade numbers lost entirely"),
-        "length_loss": Key({}, "length_loss", doc="blade number -> fraction of length lost, in [0, 1)"),
+        "length_loss": Key({}, "length_loss", doc="blade number -> fraction of length lost, in [0, 0.95] (MAX_LENGTH_LOSS)"),
     },
     "autobalancer": {
         "balls": Key(2, "int", lo=0, hi=16, doc="N_ball, 0 = no autobalancer"),
@@ -90,7 +101,20 @@ SCHEMA: dict[str, dict[str, Key]] = {
 }
 
 
+def _shown(text) -> str:
+    """``repr`` of a key or value for an error message, cut to ``SHOWN_CHARS``."""
+    r = repr(text)
+    return r if len(r) <= SHOWN_CHARS else f"{r[:SHOWN_CHARS]}... ({len(r)} characters)"
+
+
+def _name(text) -> str:
+    t = str(text)
+    return t if len(t) <= SHOWN_CHARS else f"{t[:SHOWN_CHARS]}... ({len(t)} characters)"
+
+
 def _suggest(name: str, options) -> str:
+    if len(name) > 100:
+        return ""
     near = difflib.get_close_matches(name, list(options), n=1, cutoff=0.5)
     return f" (did you mean {near[0]!r}?)" if near else ""
 
@@ -99,7 +123,7 @@ def _check_value(section: str, key: str, spec: Key, value):
     where = f"[{section}] {key}"
     if spec.kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} must be a number ({spec.range_text()}), got {value!r}")
+            raise ConfigError(f"{where} must be a number ({spec.range_text()}), got {_shown(value)}")
         try:
             value = float(value)
         except OverflowError:
@@ -113,29 +137,33 @@ def _check_value(section: str, key: str, spec: Key, value):
         return value
     if spec.kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer, got {value!r}")
+            raise ConfigError(f"{where} must be an integer, got {_shown(value)}")
         if value < spec.lo or (spec.hi is not None and value > spec.hi):
             raise ConfigError(f"{where} = {value!r} is out of range: must be {spec.range_text()}")
         return value
     if spec.kind == "str":
         if not isinstance(value, str) or value not in spec.choices:
-            raise ConfigError(f"{where} = {value!r} is not allowed: must be {spec.range_text()}")
+            raise ConfigError(f"{where} = {_shown(value)} is not allowed: must be {spec.range_text()}")
         return value
     if spec.kind == "blade_list":
         if not isinstance(value, list) or any(isinstance(b, bool) or not isinstance(b, int) for b in value):
-            raise ConfigError(f"{where} must be a list of blade numbers, got {value!r}")
+            raise ConfigError(f"{where} must be a list of blade numbers, got {_shown(value)}")
         return tuple(value)
     if spec.kind == "length_loss":
         if not isinstance(value, dict):
-            raise ConfigError(f"{where} must be a table of blade number -> fraction, got {value!r}")
+            raise ConfigError(f"{where} must be a table of blade number -> fraction, got {_shown(value)}")
         out = {}
         for k, v in value.items():
-            try:
-                blade = int(k)
-            except (TypeError, ValueError):
-                raise ConfigError(f"{where} has a key {k!r} that is not a blade number") from None
+            if not (isinstance(k, str) and re.fullmatch(r"-?(0|[1-9][0-9]*)", k, flags=re.ASCII) and len(k) <= 6):
+                raise ConfigError(f"{where} has a key {_shown(k)} that is not a blade number (write it as digits, "
+                                  'e.g. "2")')
+            blade = int(k)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1:
-                raise ConfigError(f"{where} [{k}] = {v!r} is out of range: must be a fraction in [0, 1)")
+                raise ConfigError(f"{where} [{k}] = {_shown(v)} is out of range: must be a fraction in [0, 1)")
+            if v > MAX_LENGTH_LOSS:
+                raise ConfigError(f"{where} [{k}] = {v!r} leaves a stub shorter than {1 - MAX_LENGTH_LOSS:.0%} of the "
+                                  f"blade, too stiff to model (length_loss must be <= {MAX_LENGTH_LOSS}); "
+                                  f"for a blade lost to the root, list it in [blades] missing = [{k}]")
             if blade in out:
                 raise ConfigError(f"{where} names blade {blade} twice")
             out[blade] = float(v)
@@ -227,12 +255,12 @@ def merge(base: Config, doc: dict) -> Config:
     values = {s: dict(keys) for s, keys in base.values.items()}
     for section, keys in doc.items():
         if section not in SCHEMA:
-            raise ConfigError(f"unknown section [{section}]{_suggest(section, SCHEMA)}")
+            raise ConfigError(f"unknown section [{_name(section)}]{_suggest(section, SCHEMA)}")
         if not isinstance(keys, dict):
-            raise ConfigError(f"[{section}] must be a table, got {keys!r}")
+            raise ConfigError(f"[{section}] must be a table, got {_shown(keys)}")
         for key, value in keys.items():
             if key not in SCHEMA[section]:
-                raise ConfigError(f"unknown key [{section}] {key}{_suggest(key, SCHEMA[section])}")
+                raise ConfigError(f"unknown key [{section}] {_name(key)}{_suggest(key, SCHEMA[section])}")
             values[section][key] = _check_value(section, key, SCHEMA[section][key], value)
     cfg = Config(values)
     _cross_checks(cfg)
@@ -262,17 +290,88 @@ def _cross_checks(cfg: Config) -> None:
             raise ConfigError(f"{name} = {value!r} is out of range: must lie in (0, {MAX_MAGNITUDE:g})")
 
 
+MAX_CONFIG_BYTES = 1 << 20  # 1 MiB: a config names a few dozen keys
+
+
+def read_config_text(path: Path) -> str:
+    """The text of a config file: a regular file (not a FIFO, device or directory, which are
+    refused without blocking on them) of at most ``MAX_CONFIG_BYTES``, in UTF-8."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(path)!r} not found") from None
+    except OSError as e:
+        raise ConfigError(f"cannot read config file {str(path)!r}: {e.strerror or e}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"config file {str(path)!r} is not a regular file; give a TOML file")
+        if st.st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"config file {str(path)!r} is {st.st_size} bytes; the limit is {MAX_CONFIG_BYTES} (1 MiB)")
+        try:
+            data = read_fd(fd, MAX_CONFIG_BYTES)
+        except OSError as e:
+            if e.errno != errno.EFBIG:
+                raise
+            raise ConfigError(f"config file {str(path)!r} is larger than the limit of {MAX_CONFIG_BYTES} bytes (1 MiB)") from None
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"cannot read config file {str(path)!r}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except OSError as e:
+        raise ConfigError(f"cannot read config file {str(path)!r}: {e.strerror or e}") from None
+    finally:
+        os.close(fd)
+
+
+#: Lengths (m) of this field are millimetres to decimetres; densities of metals and composites
+#: lie in 1000-22000 kg/m^3; moduli of structural materials in 1e9-1e12 Pa.  Values far outside
+#: are most likely a unit slip (mm for m, g/cm^3 for kg/m^3, GPa for Pa).
+LENGTH_KEYS = (("hub", "radius"), ("blades", "length"), ("blades", "width"), ("blades", "thickness"),
+               ("autobalancer", "track_radius"), ("autobalancer", "ball_diameter"))
+DENSITY_KEYS = (("blades", "density"), ("autobalancer", "ball_density"))
+MAX_LENGTH_M, DENSITY_RANGE, MODULUS_RANGE = 1.0, (100.0, 30000.0), (1e8, 1e13)
+SPEED_FACTOR = 10.0  # speeds beyond this many times the blades' first bending frequency
+
+
+def first_bending_rpm(cfg: Config) -> float:
+    """The intact clamped-free blade's first bending frequency (non-rotating), in rpm:
+    (1.8751)^2 sqrt(EI / (m L^4)) rad/s."""
+    L = cfg.get("blades", "length")
+    omega = 1.8751 ** 2 * math.sqrt(cfg.blade_bending_stiffness() / (cfg.blade_mass_per_length() * L ** 4))
+    return omega * 60.0 / (2 * math.pi)
+
+
+def implausible(cfg: Config, rpms=()) -> list[str]:
+    """Warnings for values far outside this field's usual ranges (each one line)."""
+    out = []
+    for section, key in LENGTH_KEYS:
+        v = cfg.get(section, key)
+        if v > MAX_LENGTH_M:
+            out.append(f"[{section}] {key} = {v:g} m is over {MAX_LENGTH_M:g} m, far outside this field's usual range "
+                       "(a length in mm instead of m?)")
+    for section, key in DENSITY_KEYS:
+        v = cfg.get(section, key)
+        if not DENSITY_RANGE[0] <= v <= DENSITY_RANGE[1]:
+            out.append(f"[{section}] {key} = {v:g} kg/m^3 is outside {DENSITY_RANGE[0]:g}-{DENSITY_RANGE[1]:g} kg/m^3 "
+                       "(a density in g/cm^3 instead of kg/m^3?)")
+    v = cfg.get("blades", "modulus")
+    if not MODULUS_RANGE[0] <= v <= MODULUS_RANGE[1]:
+        out.append(f"[blades] modulus = {v:g} Pa is outside {MODULUS_RANGE[0]:g}-{MODULUS_RANGE[1]:g} Pa "
+                   "(a modulus in GPa instead of Pa?)")
+    limit = SPEED_FACTOR * first_bending_rpm(cfg)
+    for rpm in rpms:
+        if rpm > limit:
+            out.append(f"{rpm:g} rpm is over {SPEED_FACTOR:g} times the blades' first bending frequency "
+                       f"({limit / SPEED_FACTOR:.0f} rpm), far outside this model's usual range")
+    return out
+
+
 def load(path: str | Path | None) -> Config:
     """The configuration of ``path`` (None: the defaults)."""
     if path is None:
         return defaults()
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"config file {str(path)!r} not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"cannot read config file {str(path)!r}: {e}") from None
+    text = read_config_text(path)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import brentq
 
-STABILITY_RTOL = 1e-9
+STABILITY_RTOL = 1e-9  # per eigenvalue, relative to its own modulus (see ``stability``)
 NEWTON_MAX_IT = 60
 STEP_TOL = 1e-12  # Newton stops when the step is below STEP_TOL (1 + |q|) in every component
 RESIDUAL_TOL = 1e-9  # ... and the scaled residual (m or rad) is below this
@@ -169,11 +169,18 @@ def _solve_equilibrated(J, b):
 
 
 def stability(model, p, q) -> Stability:
+    """Stable when every eigenvalue lambda of A = df/dx at (q, 0) decays faster than its own
+    resolution: Re lambda < -(STABILITY_RTOL |lambda| + STABILITY_NOISE eps rho), rho the
+    spectral radius, STABILITY_NOISE = 1e3.  The first term is a damping-ratio floor per mode, so a slow mode's
+    verdict does not depend on how stiff the stiffest (say a short stub's) mode is; the
+    second is the eigensolver's absolute error on a balanced matrix.  ``tolerance`` is the
+    margin that applies to ``max_real``: stable == (max_real < -tolerance)."""
     x = np.concatenate([q, np.zeros_like(q)])
     ev = np.linalg.eigvals(model.rhs_jacobian(x, p))
-    tol = STABILITY_RTOL * float(np.abs(ev).max())
+    noise = 1e3 * np.finfo(float).eps * float(np.abs(ev).max())  # STABILITY_NOISE
+    margin = float(np.max(ev.real + STABILITY_RTOL * np.abs(ev) + noise))
     max_re = float(ev.real.max())
-    return Stability(ev, max_re, tol, max_re < -tol)
+    return Stability(ev, max_re, margin - max_re, margin < 0)
 
 
 # -- branch seeds --------------------------------------------------------------------------

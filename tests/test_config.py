@@ -408,7 +408,7 @@ def test_length_loss_fraction_in_0_1(value):
     assert "[blades] length_loss" in msg and "[0, 1)" in msg, msg
 
 
-@pytest.mark.parametrize("value", ["0.0", "0", "0.5", "0.999"])
+@pytest.mark.parametrize("value", ["0.0", "0", "0.5", "0.95"])
 def test_length_loss_fraction_allowed(value):
     assert loads(f'[blades]\nlength_loss = {{ "2" = {value} }}\n').get("blades", "length_loss") == {2: float(value)}
 

@@ -395,19 +395,50 @@ class _FixedJacobian:
         return self.A
 
 
-def test_stability_uses_a_relative_tolerance():
-    q = np.zeros(1)  # state of size 2
+class _Pairs(_FixedJacobian):
+    """A linearisation with the complex pairs re +- i im (and real eigenvalues where im = 0)."""
+
+    def __init__(self, pairs):
+        blocks = [np.array([[re, im], [-im, re]]) for re, im in pairs]
+        n = 2 * len(blocks)
+        self.A = np.zeros((n, n))
+        for k, b in enumerate(blocks):
+            self.A[2 * k: 2 * k + 2, 2 * k: 2 * k + 2] = b
+
+
+def test_stability_tolerance_is_per_mode_not_the_stiffest_modes():
+    q = np.zeros(2)  # state of size 4: a slow pair and a stiff mode
     for scale in (1.0, 1e3, 1e-3):
-        rho = 1e6 * scale
-        tol = eqm.STABILITY_RTOL * rho
-        inside = eqm.stability(_FixedJacobian([-0.5 * tol, -rho]), None, q)
-        outside = eqm.stability(_FixedJacobian([-2.0 * tol, -rho]), None, q)
-        assert inside.tolerance == pytest.approx(tol, rel=1e-12)
-        assert not inside.stable  # decays, but slower than the tolerance resolves
+        slow = 1e2 * scale  # |lambda| of the slow pair
+        tol = eqm.STABILITY_RTOL * slow
+        inside = eqm.stability(_Pairs([(-0.5 * tol, slow), (-1.0, 0.0)]), None, q)
+        outside = eqm.stability(_Pairs([(-2.0 * tol, slow), (-1.0, 0.0)]), None, q)
+        assert not inside.stable  # decays, but slower than its own resolution
         assert outside.stable
-    # the same decay rate flips with the spectral radius: the tolerance is relative
-    assert eqm.stability(_FixedJacobian([-0.5, -1e3]), None, q).stable
-    assert not eqm.stability(_FixedJacobian([-0.5, -1e9]), None, q).stable
+    # a slowly decaying mode stays stable however stiff another mode is (old rule: tol = 1e-9 rho)
+    for stiff in (1e3, 1e6, 1e9):
+        st = eqm.stability(_FixedJacobian([-1e-3, -50.0, -stiff, -1.0]), None, q)
+        assert st.stable, stiff
+        assert st.stable == (st.max_real < -st.tolerance)
+    # the eigensolver's absolute resolution still applies: eps rho
+    assert not eqm.stability(_FixedJacobian([-1e-3, -1.0, -1e16, -1.0]), None, q).stable
+
+
+def test_stub_below_the_limit_has_a_stable_balanced_rotor_at_15000_rpm():
+    """Issue 14 item 8: at length_loss 0.9-0.95 the merged (balancing) fixed point at 15000 rpm is
+    stable as at 0.5; the old tolerance (1e-9 x spectral radius) called it unstable from 0.98 on,
+    and at 0.95 its tolerance was already 0.75 1/s against a decay of 1.1 1/s."""
+    base = defaults().replace(blades__missing=[3])
+    m = loaded(**X3)
+    verdicts = {}
+    for loss in (0.5, 0.9, 0.95):
+        p = base.replace(blades__length_loss={"2": loss}).parameters(15000.0)
+        sols = [e for e in eqm.equilibria(m, p, "all") if e.converged]
+        verdicts[loss] = sorted(bool(e.stability.stable) for e in sols)
+        tol = [e.stability.tolerance for e in sols if e.stability.stable]
+        assert tol and max(tol) < 1e-3, (loss, tol)
+    assert verdicts[0.9] == verdicts[0.5] == verdicts[0.95]
+    assert True in verdicts[0.95]
 
 
 @pytest.mark.parametrize("rpm", [7500.0, 15000.0])
@@ -417,7 +448,8 @@ def test_reported_stability_flag_matches_reported_tolerance(rpm):
     p = params(m.structure, rpm)
     for e in eqm.equilibria(m, p, "all"):
         st = e.stability
-        assert st.tolerance == pytest.approx(eqm.STABILITY_RTOL * np.abs(st.eigenvalues).max(), rel=1e-12)
+        own = eqm.STABILITY_RTOL * np.abs(st.eigenvalues) + 1e3 * np.finfo(float).eps * np.abs(st.eigenvalues).max()
+        assert st.tolerance == pytest.approx(np.max(st.eigenvalues.real + own) - st.max_real, rel=1e-9)
         assert st.max_real == pytest.approx(st.eigenvalues.real.max(), rel=1e-15)
         assert st.stable == (st.max_real < -st.tolerance)
     for s in analysis.equilibrium_set(cfg, rpm, "all")["solutions"]:
