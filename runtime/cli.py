@@ -145,7 +145,9 @@ def main(argv=None) -> int:
     import numpy as np
 
     parser = build_parser()
+    args = None
     try:
+        _terminate_as_interrupt()
         args = parser.parse_args(argv)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -171,9 +173,14 @@ def main(argv=None) -> int:
         print(f"autobal: numerical failure: {_line(e)}", file=sys.stderr)
         return EXIT_NUMERIC
     except (np.linalg.LinAlgError, FloatingPointError, OverflowError, ZeroDivisionError) as e:
+        if getattr(args, "json", False):  # with --json an exit 3 always prints an object
+            _print_json(_failure_payload(args, e))
         print(f"autobal: numerical failure: {type(e).__name__}: {_line(e)} (the parameters may be far outside "
               "the model's range)", file=sys.stderr)
         return EXIT_NUMERIC
+    except Terminated:
+        print("autobal: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("autobal: interrupted", file=sys.stderr)
         return 130
@@ -188,6 +195,34 @@ def main(argv=None) -> int:
         where = f" ({e.filename})" if getattr(e, "filename", None) else ""
         print(f"autobal: environment failure: {_line(e.strerror or e)}{_line(where)}", file=sys.stderr)
         return EXIT_ENVIRONMENT
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that pools are cancelled and nothing is left half-written."""
+
+
+def _terminate_as_interrupt() -> None:
+    import signal
+    import threading
+
+    def handler(signum, frame):
+        raise Terminated()
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
+
+
+def _failure_payload(args, e) -> dict:
+    """The JSON object of a numerical failure caught outside the verb: what the verb was asked and why it failed."""
+    payload = {"converged": False, "error": f"{type(e).__name__}: {_line(e)}"}
+    for name in ("rpm", "rpm_from", "rpm_to"):
+        value = getattr(args, name, None)
+        if value is not None:
+            try:
+                payload[name] = float(value)
+            except ValueError:
+                pass
+    return payload
 
 
 # -- cache ------------------------------------------------------------------------------------------

@@ -274,9 +274,11 @@ def cmd_limit_cycle(args) -> int:
                 f"ball rates {', '.join(f'{r:.2f}' for r in payload['ball_rate_rev_s'])} rev/s")
         if payload["orbit_found"]:
             text += f"; orbit T = {payload['period_s']:.5g} s, stable {payload['stable']}"
-        _emit(args, payload, text)
-        if "shooting_failure" in payload:
+        if "shooting_failure" in payload:  # one object with --json: the failure's
+            if not args.json:
+                print(text)
             raise NumericalFailure("limit-cycle: " + payload["shooting_failure"], {**payload, "converged": False})
+        _emit(args, payload, text)
         return 0
     if args.rpm_from is None or args.rpm_to is None or args.steps is None:
         raise UserError("a branch needs --rpm-from, --rpm-to and --steps")
@@ -299,9 +301,9 @@ def cmd_limit_cycle(args) -> int:
 
             bar = tqdm(desc="orbit branch", file=sys.stderr, unit="orbit")
         try:
-            br = r2.continue_from_hopf(cfg, h, lo, hi, progress=(lambda s: bar.update()) if bar else None)
+            br = r2.continue_from_hopf(cfg, h, lo, hi, progress=(lambda s: bar.update()) if bar is not None else None)
         finally:
-            if bar:
+            if bar is not None:  # a tqdm without a total has no truth value
                 bar.close()
         payload.update({"hopf": {"rpm": h.rpm, "eigenvalue": [h.eigenvalue.real, h.eigenvalue.imag],
                                  "period_s": h.period},

@@ -20,7 +20,10 @@ import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
 
+from .errors import EnvironmentFailure, SettingError
+
 EXECUTORS = ("serial", "process", "dask")
+SCHEDULER_TIMEOUT = "10s"
 
 
 def cores() -> int:
@@ -37,35 +40,74 @@ def run_pieces(fn, pieces: list, executor: str = "process", scheduler: str | Non
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(pieces), desc=progress, file=sys.stderr, unit="pt")
+        bar = tqdm(total=len(pieces), desc=progress, file=sys.stderr, unit="pt",
+                   disable=not sys.stderr.isatty())  # a terminal's; a log or a pipe gets one-line messages only
     try:
         if executor == "serial" or len(pieces) <= 1:
             out = []
             for piece in pieces:
                 out.append(fn(piece))
-                if bar:
+                if bar is not None:
                     bar.update()
             return out
         if executor == "process":
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-            with ProcessPoolExecutor(max_workers=workers or cores(), mp_context=ctx) as pool:
+            pool = ProcessPoolExecutor(max_workers=workers or cores(), mp_context=ctx, initializer=_worker_init)
+            try:
                 futures = [pool.submit(fn, piece) for piece in pieces]
                 out = []
                 for f in futures:  # in order: results do not depend on completion order
                     out.append(f.result())
-                    if bar:
+                    if bar is not None:
                         bar.update()
-                return out
+            except BaseException:  # Ctrl-C, SIGTERM, a failed piece: drop the queue, stop the workers now
+                _abandon(pool)
+                raise
+            pool.shutdown(wait=True)
+            return out
         if executor == "dask":
             return _dask(fn, pieces, scheduler, workers, bar)
         raise ValueError(f"unknown executor {executor!r} (one of {', '.join(EXECUTORS)})")
     finally:
-        if bar:
+        if bar is not None:
             bar.close()
 
 
+def _worker_init() -> None:
+    """In each pool worker: Ctrl-C is the parent's to handle (it stops the pool), and the worker
+    dies with its parent (Linux: PR_SET_PDEATHSIG), so a killed parent leaves no orphans."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
+
+
+def _abandon(pool) -> None:
+    """Cancel every queued piece and terminate (and reap) the workers at once."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # the pool has no public handle on them
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(5)
+        if p.is_alive():  # pragma: no cover - SIGTERM is not ignored in the workers
+            p.kill()
+            p.join()
+
+
 def _dask(fn, pieces, scheduler, workers, bar):
-    from dask.distributed import Client, LocalCluster, as_completed
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise SettingError("--executor dask needs dask.distributed, an optional extra: "
+                           "pip install 'autobal[dask]' (or use --executor process)") from None
 
     cluster = None
     if scheduler is None:
@@ -74,18 +116,26 @@ def _dask(fn, pieces, scheduler, workers, bar):
         client = Client(cluster)
     else:
         try:
-            client = Client(scheduler, timeout="10s")
+            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+        except ValueError as e:  # dask's word for an address it cannot parse
+            raise SettingError(f"--scheduler {scheduler!r} is not a dask scheduler address "
+                               f"({str(e).splitlines()[0][:200]}); e.g. tcp://host:8786") from None
         except OSError as e:
-            raise ValueError(f"cannot reach the dask scheduler at {scheduler}: {e}") from None
+            raise EnvironmentFailure(f"cannot reach the dask scheduler at {scheduler}: "
+                                     f"{str(e).splitlines()[0][:200]}") from None
     try:
         env = {k: v for k, v in os.environ.items() if k.startswith("AUTOBAL_")}
         futures = client.map(_with_env, [fn] * len(pieces), pieces, [env] * len(pieces), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         out = [None] * len(pieces)
-        for f in as_completed(futures):
-            out[index[f.key]] = f.result()
-            if bar:
-                bar.update()
+        try:
+            for f in as_completed(futures):
+                out[index[f.key]] = f.result()
+                if bar is not None:
+                    bar.update()
+        except BaseException:
+            client.cancel(futures)
+            raise
         return out
     finally:
         client.close()

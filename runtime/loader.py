@@ -34,6 +34,7 @@ import json
 import os
 import shutil
 import stat
+import sys
 import tempfile
 import warnings
 from dataclasses import dataclass, field
@@ -268,6 +269,9 @@ def _emit_into(structure: Structure, directory: Path, bake: dict | None, replace
     from ..derive import codegen  # sympy enters here, on a cache miss only
     from ..derive.model import derive
 
+    if sys.stderr.isatty():  # the only slow step a first use has (10-60 s): say so on a terminal
+        print(f"autobal: deriving and generating the model {structure.slug()} (first use of this structure; "
+              "under a minute)...", file=sys.stderr, flush=True)
     model = derive(structure)
     try:
         return codegen.write(codegen.emit(model, bake), directory, replace=replace)

@@ -127,3 +127,165 @@ def test_implausible_speed_warns_and_strict_refuses(capsys):
     assert "first bending" in cfgmod.implausible(cfgmod.defaults(), [900000.0])[0]
     code, out, err = _main(capsys, "modes", "--rpm", "900000", "--strict", "--json")
     assert code == 2 and out == "" and "first bending" in _one_error_line(err)
+
+
+# -- item 6: the dask scheduler ------------------------------------------------------------------------------
+
+
+def _closed_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("address, code, needle", [
+    ("foo://bar", 2, "not a dask scheduler address"),
+    ("not an address", 2, "not a dask scheduler address"),
+    (None, 4, "cannot reach the dask scheduler"),
+])
+def test_bad_scheduler_is_one_line(address, code, needle, capsys, monkeypatch):
+    from autobal.runtime import executor
+
+    monkeypatch.setattr(executor, "SCHEDULER_TIMEOUT", "2s")
+    address = address or f"tcp://127.0.0.1:{_closed_port()}"
+    got, out, err = _main(capsys, "sweep", "--rpm-from", "15000", "--rpm-to", "15100", "--steps", "2",
+                          "--executor", "dask", "--scheduler", address, "--json")
+    assert got == code and out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err
+
+
+def test_dask_absent_is_a_clear_message(monkeypatch):
+    import builtins
+
+    from autobal.runtime import executor
+    from autobal.runtime.errors import SettingError
+
+    real = builtins.__import__
+
+    def no_dask(name, *a, **k):
+        if name.startswith("dask"):
+            raise ImportError(f"No module named {name!r}")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_dask)
+    with pytest.raises(SettingError, match=r"autobal\[dask\]"):
+        executor.run_pieces(abs, [1, 2], executor="dask")
+
+
+# -- item 7: a numerical failure on the generic path still prints the object with --json ---------------------
+
+
+def test_generic_numerical_failure_prints_json(tmp_path, capsys):
+    f = tmp_path / "c.toml"
+    f.write_text("[blades]\ndensity = 1e-300\n")
+    code, out, err = _main(capsys, "modes", "--config", str(f), "--rpm", "15000", "--json")
+    assert code == 3
+    payload = json.loads(out)
+    assert payload["converged"] is False and payload["rpm"] == 15000.0 and payload["error"]
+    assert "numerical failure" in err
+
+
+# -- item 10: Ctrl-C and SIGTERM cancel queued work at once, with no orphan workers -----------------------------
+
+
+@pytest.mark.parametrize("signame, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_interrupt_cancels_the_pool_and_leaves_no_workers(signame, code):
+    import pty
+    import signal
+
+    import fcntl
+    import struct
+    import termios
+
+    master, slave = pty.openpty()  # stderr on a terminal (80 columns): the progress bar is shown
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    proc = subprocess.Popen([sys.executable, "-m", "autobal.runtime.cli", "sweep", "--rpm-from", "5000",
+                             "--rpm-to", "20000", "--steps", "2000", "--json"],
+                            stdout=subprocess.PIPE, stderr=slave, start_new_session=True)
+    os.close(slave)
+    chunks, bar_up = [], threading.Event()
+
+    def drain():  # the terminal must be read all along, or the command blocks writing to it
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:  # EIO: the command's side is closed
+                chunk = b""
+            if not chunk:
+                bar_up.set()
+                return
+            chunks.append(chunk)
+            if b"/2000" in b"".join(chunks[-3:]):
+                bar_up.set()
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    try:
+        bar_up.wait()  # the progress bar is up: the pool has its queue
+        assert proc.poll() is None, b"".join(chunks)[-300:]
+        sig = getattr(signal, signame)
+        if signame == "SIGINT":
+            os.killpg(proc.pid, sig)  # as a terminal's Ctrl-C: the whole foreground group
+        else:
+            os.kill(proc.pid, sig)
+        out, _ = proc.communicate(timeout=600)  # a hang guard only: 2000 points would take minutes
+        reader.join(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        os.close(master)
+    seen = b"".join(chunks)
+    assert proc.returncode == code, seen[-500:]
+    assert out == b""  # no result printed as if complete
+    assert b"2000/2000" not in seen
+    with pytest.raises(ProcessLookupError):  # every worker was stopped and reaped
+        os.killpg(proc.pid, 0)
+
+
+def _touch_piece(piece):
+    import time
+
+    index, folder = piece
+    if index == 0:
+        raise KeyboardInterrupt  # as Ctrl-C reaching the pool
+    Path(folder, f"{index}").touch()
+    time.sleep(0.05)
+    return index
+
+
+def test_interrupted_pool_runs_no_queued_piece(tmp_path):
+    from autobal.runtime.executor import run_pieces
+
+    n = 200
+    with pytest.raises(KeyboardInterrupt):
+        run_pieces(_touch_piece, [(i, str(tmp_path)) for i in range(n)], executor="process", workers=2)
+    ran = len(list(tmp_path.iterdir()))
+    assert ran < n // 4, f"{ran} of {n - 1} queued pieces ran after the interrupt"
+
+
+# -- item 11: a progress bar without a total ---------------------------------------------------------------------
+
+
+def test_limit_cycle_branch_progress_bar_without_total(monkeypatch, capsys):
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from autobal.runtime import region2
+
+    hopf = SimpleNamespace(rpm=9100.0, eigenvalue=complex(0.0, 300.0), period=0.02)
+    monkeypatch.setattr(region2, "find_hopf", lambda cfg, rpms: hopf)
+
+    def branch(cfg, h, lo, hi, progress=None):
+        for _ in range(3):
+            progress(None)  # the command's bar has no total
+        return SimpleNamespace(points=[], amplitudes_deg=[], stability_changes=[], speed_folds=[], end="test end")
+
+    monkeypatch.setattr(region2, "continue_from_hopf", branch)
+    code, out, err = _main(capsys, "limit-cycle", "--rpm-from", "9000", "--rpm-to", "9300", "--steps", "4")
+    assert code == 0, err
+    assert "orbit branch" in err and "3" in err and "test end" in out
+    assert np.isfinite(hopf.rpm)
