@@ -6,7 +6,7 @@ and Sec. II/III Eqs. (13a), (13b), (23a), (24b), read from the text extraction
 
 Nothing here is corrected.  Apparent typos of the paper are kept, so that the project's
 own derivation can be compared with the printed equations entry by entry and every
-disagreement classified (NOTES.md fact 3).  Only where the *extraction* is evidently
+disagreement classified (docs/modelling.md §3).  Only where the *extraction* is evidently
 garbled is the evident intent transcribed, and each such entry carries a note
 (``printed_notes``).
 

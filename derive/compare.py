@@ -1,6 +1,6 @@
 """Entry-by-entry comparison of the derived paper form with the appendix AS PRINTED.
 
-NOTES.md fact 3: the appendix (A1)-(A15) has typesetting errors; every disagreement
+docs/modelling.md §3: the appendix (A1)-(A15) has typesetting errors; every disagreement
 between the derived Eq. (12) matrices (``paper.eq12`` of the paper form) and the
 transcription (``appendix.printed_matrices``) is listed with the derived entry, the
 printed entry and a verdict from the curated table ``RULES``:
@@ -471,7 +471,7 @@ def _check_e_cc(derived) -> str:
                     part = sp.expand(x - x.xreplace({_E_CC: 0}))
                     parts.append(f"{name}({i},{j}): {sp.sstr(part)}")
     return (
-        "The hub eccentricity e_cc (Table 3; a hub centre-of-mass offset along h2, NOTES.md) "
+        "The hub eccentricity e_cc (Table 3; a hub centre-of-mass offset along h2, docs/modelling.md) "
         f"appears in {len(parts)} derived entries: " + "; ".join(parts) + ". The appendix has no "
         "e_cc (its I_c, J_blisk, F_imb have no hub term), so every entry and hub force is compared "
         "with e_cc = 0."

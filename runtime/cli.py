@@ -17,7 +17,8 @@ import warnings
 from pathlib import Path
 
 from . import config as config_mod
-from .errors import EnvironmentFailure, SettingError
+from . import errors
+from .errors import EnvironmentFailure, SettingError, Terminated
 
 EXIT_USER, EXIT_NUMERIC, EXIT_ENVIRONMENT = 2, 3, 4
 
@@ -142,12 +143,22 @@ def _line(text) -> str:
 
 
 def main(argv=None) -> int:
+    parser = build_parser()
+    previous = _install_interrupt_handlers()
+    try:
+        return _main(parser, argv)
+    finally:
+        import signal
+
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _main(parser, argv) -> int:
     import numpy as np
 
-    parser = build_parser()
     args = None
     try:
-        _terminate_as_interrupt()
         args = parser.parse_args(argv)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -156,7 +167,10 @@ def main(argv=None) -> int:
                 return args.func(args)
             finally:
                 seen = set()
+                refused = isinstance(sys.exc_info()[1], (UserError, config_mod.ConfigError, SettingError))
                 for w in caught:
+                    if refused and issubclass(w.category, PlausibilityWarning):
+                        continue  # a refused request gets its one line only
                     text = _line(w.message)
                     if text not in seen:  # one line per distinct warning
                         seen.add(text)
@@ -197,19 +211,27 @@ def main(argv=None) -> int:
         return EXIT_ENVIRONMENT
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised like Ctrl-C so that pools are cancelled and nothing is left half-written."""
-
-
-def _terminate_as_interrupt() -> None:
+def _install_interrupt_handlers() -> dict:
+    """SIGINT raises KeyboardInterrupt and SIGTERM ``Terminated``, and both flag ``errors.interrupted``
+    (see there).  Returns the previous handlers, for ``main`` to restore."""
     import signal
     import threading
 
-    def handler(signum, frame):
-        raise Terminated()
+    errors.interrupted.clear()
+    errors.interrupt_signal.clear()
+    if threading.current_thread() is not threading.main_thread():
+        return {}
 
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, handler)
+    def handler(signum, frame):
+        errors.interrupt_signal.append(signum)
+        errors.interrupted.set()
+        raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup and the like stay in force
+            old[sig] = signal.signal(sig, handler)
+    return old
 
 
 def _failure_payload(args, e) -> dict:
@@ -313,7 +335,9 @@ def _plausibility(args) -> None:
             rpms.append(float(getattr(args, name, None)))
         except (TypeError, ValueError):
             pass
-    problems = config_mod.implausible(cfg, [r for r in rpms if math.isfinite(r)])
+    from .commands import MAX_RPM  # a speed beyond it is the verb's error to report
+
+    problems = config_mod.implausible(cfg, [r for r in rpms if 0 <= r <= MAX_RPM])
     if problems and args.strict:
         raise UserError(f"{problems[0]} (refused under --strict)")
     for text in problems:

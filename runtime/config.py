@@ -1,7 +1,7 @@
 """Model configuration: TOML in SI units, validated against the schema of the interface.
 
 Defaults are the paper's Tables 1-2, with the hub mass m_h = 0.0704 kg (Table 1 prints
-0.704 kg; the paper's own results need 0.0704 kg, see shared/paper/NOTES.md fact 1).
+0.704 kg; the paper's own results need 0.0704 kg, see docs/modelling.md §1).
 A config file names only what it changes.  Unknown keys, wrong types and values out of
 their physical range are ``ConfigError``s that name the key (and the nearest valid key,
 or the allowed range).
@@ -63,7 +63,7 @@ class Key:
 SCHEMA: dict[str, dict[str, Key]] = {
     "hub": {
         "radius": Key(0.025, "float", POSITIVE, doc="R_h, m"),
-        "mass": Key(0.0704, "float", POSITIVE, doc="m_h, kg (Table 1 prints 0.704; NOTES.md fact 1)"),
+        "mass": Key(0.0704, "float", POSITIVE, doc="m_h, kg (Table 1 prints 0.704; docs/modelling.md §1)"),
         "polar_inertia": Key(2.991e-5, "float", POSITIVE, doc="J_h, kg m^2"),
         "eccentricity": Key(1e-7, "float", ANY, doc="e_cc, m, hub centre-of-mass offset along h2"),
     },

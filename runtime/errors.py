@@ -8,6 +8,14 @@
 
 from __future__ import annotations
 
+import threading
+
+#: Set by the command line's SIGINT and SIGTERM handlers.  The handlers also raise at once, but
+#: an exception raised while a finalizer runs is swallowed by Python, so long waits (the pool's)
+#: look at this too.  ``interrupt_signal`` holds the signal's number.
+interrupted = threading.Event()
+interrupt_signal: list[int] = []
+
 
 class SettingError(ValueError):
     """A user's setting (a cache directory, a scheduler address...) that cannot be used: exit 2."""
@@ -15,3 +23,15 @@ class SettingError(ValueError):
 
 class EnvironmentFailure(RuntimeError):
     """A failure of the environment rather than of the input: exit 4."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that pools are cancelled and nothing is left half-written."""
+
+
+def raise_if_interrupted() -> None:
+    """Raise KeyboardInterrupt (Terminated for SIGTERM) if a handler flagged an interrupt."""
+    import signal
+
+    if interrupted.is_set():
+        raise Terminated() if interrupt_signal and interrupt_signal[-1] == signal.SIGTERM else KeyboardInterrupt()

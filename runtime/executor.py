@@ -17,13 +17,15 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 import sys
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, wait
 
-from .errors import EnvironmentFailure, SettingError
+from .errors import EnvironmentFailure, SettingError, raise_if_interrupted
 
 EXECUTORS = ("serial", "process", "dask")
 SCHEDULER_TIMEOUT = "10s"
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
 def cores() -> int:
@@ -46,22 +48,33 @@ def run_pieces(fn, pieces: list, executor: str = "process", scheduler: str | Non
         if executor == "serial" or len(pieces) <= 1:
             out = []
             for piece in pieces:
+                raise_if_interrupted()
                 out.append(fn(piece))
                 if bar is not None:
                     bar.update()
             return out
         if executor == "process":
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-            pool = ProcessPoolExecutor(max_workers=workers or cores(), mp_context=ctx, initializer=_worker_init)
+            # SIGINT and SIGTERM are blocked while the workers are forked (all at the first submit):
+            # a Ctrl-C then reaches a worker only once it ignores it, and the parent right after.
+            held = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+            pool = None
             try:
-                futures = [pool.submit(fn, piece) for piece in pieces]
+                try:
+                    pool = ProcessPoolExecutor(max_workers=workers or cores(), mp_context=ctx, initializer=_worker_init)
+                    futures = [pool.submit(fn, piece) for piece in pieces]
+                finally:
+                    signal.pthread_sigmask(signal.SIG_SETMASK, held)
                 out = []
                 for f in futures:  # in order: results do not depend on completion order
+                    while not wait([f], timeout=0.25).done:
+                        raise_if_interrupted()
                     out.append(f.result())
                     if bar is not None:
                         bar.update()
             except BaseException:  # Ctrl-C, SIGTERM, a failed piece: drop the queue, stop the workers now
-                _abandon(pool)
+                if pool is not None:
+                    _abandon(pool)
                 raise
             pool.shutdown(wait=True)
             return out
@@ -76,10 +89,9 @@ def run_pieces(fn, pieces: list, executor: str = "process", scheduler: str | Non
 def _worker_init() -> None:
     """In each pool worker: Ctrl-C is the parent's to handle (it stops the pool), and the worker
     dies with its parent (Linux: PR_SET_PDEATHSIG), so a killed parent leaves no orphans."""
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # blocked by the parent while forking
     try:
         import ctypes
 

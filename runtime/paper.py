@@ -45,7 +45,7 @@ class Grids:
 
 
 def paper_config() -> Config:
-    """Tables 1-2 with m_h = 0.0704 kg (NOTES.md fact 1), blade 3 missing where one is lost."""
+    """Tables 1-2 with m_h = 0.0704 kg (docs/modelling.md §1), blade 3 missing where one is lost."""
     return defaults()
 
 

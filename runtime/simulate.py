@@ -4,7 +4,7 @@ Each phase runs from one event to the next on the compiled model of the blades p
 then, with LSODA (``scipy.integrate.odeint``: the stepping loop is Fortran, the
 right-hand side and its Jacobian are the compiled functions; it switches between Adams
 and BDF as the problem turns stiff).  At an event t:n the lost blade's coordinates and
-rates are removed and every other coordinate and rate carries over unchanged (NOTES.md,
+rates are removed and every other coordinate and rate carries over unchanged (docs/modelling.md,
 "Blade loss in time").
 
 State order of each phase is that of its model (``RuntimeModel.coordinates``).  Output

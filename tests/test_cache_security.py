@@ -254,10 +254,10 @@ def test_full_disk_while_writing_sources_is_an_environment_failure(tmp_path, mon
             raise OSError(errno.ENOSPC, "No space left on device", str(self))
         return real(self, data)
 
+    tiny = tmp_path / "tiny.toml"
+    tiny.write_text('[blades]\ncount = 3\nmodes = 1\n[autobalancer]\nballs = 1\n[model]\nform = "paper"\n')
     monkeypatch.setattr(Path, "write_bytes", full)
-    monkeypatch.setattr(cli, "_config", lambda path: __import__("autobal.runtime.config", fromlist=["x"]).defaults()
-                        .replace(blades__count=3, blades__modes=1, autobalancer__balls=1, model__form="paper"))
-    assert cli.main(["generate", "--config", "ignored.toml"]) == 4
+    assert cli.main(["generate", "--config", str(tiny)]) == 4
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "No space left on device" in err[0]
     assert not [p for p in (tmp_path / "cache" / "src").iterdir()]  # nothing half-written left

@@ -32,7 +32,7 @@ def _error(text: str) -> str:
 
 PAPER = {
     ("hub", "radius"): 0.025,
-    ("hub", "mass"): 0.0704,  # Table 1 prints 0.704 kg; NOTES.md fact 1
+    ("hub", "mass"): 0.0704,  # Table 1 prints 0.704 kg; docs/modelling.md §1
     ("hub", "polar_inertia"): 2.991e-5,
     ("bearing", "stiffness"): 2.416e4,
     ("bearing", "damping"): 2.133,

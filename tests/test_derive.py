@@ -156,7 +156,7 @@ def test_exact_and_paper_agree_to_first_order(case, rng):
     if case != "lost_blade":
         assert np.abs(diff).max() < 1e-12 * scale
         return
-    # The difference is exactly the drag lever arm of NOTES.md fact 6: in the twist row,
+    # The difference is exactly the drag lever arm of docs/modelling.md §6: in the twist row,
     # dQ_phi/dv_h = -c_d Omega^2 sum_i cos(psi_i) int r^2 dx (and sin for w_h).
     Om, R_h, L, c_d = 13000.0 * np.pi / 30, 0.025, 0.08, 0.05
     psi = np.array([(b - 1) * np.pi / 2 for b in exact.structure.present])

@@ -195,6 +195,7 @@ def test_generic_numerical_failure_prints_json(tmp_path, capsys):
 def test_interrupt_cancels_the_pool_and_leaves_no_workers(signame, code):
     import pty
     import signal
+    import time
 
     import fcntl
     import struct
@@ -224,7 +225,10 @@ def test_interrupt_cancels_the_pool_and_leaves_no_workers(signame, code):
     reader = threading.Thread(target=drain, daemon=True)
     reader.start()
     try:
-        bar_up.wait()  # the progress bar is up: the pool has its queue
+        bar_up.wait()  # the progress bar is up
+        children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+        while proc.poll() is None and not children.read_text().split():  # and the pool's workers run
+            time.sleep(0.05)
         assert proc.poll() is None, b"".join(chunks)[-300:]
         sig = getattr(signal, signame)
         if signame == "SIGINT":
@@ -238,7 +242,7 @@ def test_interrupt_cancels_the_pool_and_leaves_no_workers(signame, code):
             proc.kill()
         os.close(master)
     seen = b"".join(chunks)
-    assert proc.returncode == code, seen[-500:]
+    assert proc.returncode == code, seen[-1000:].decode(errors="replace")
     assert out == b""  # no result printed as if complete
     assert b"2000/2000" not in seen
     with pytest.raises(ProcessLookupError):  # every worker was stopped and reaped

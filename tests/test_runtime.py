@@ -4,7 +4,7 @@ The semi-analytic cross-checks of Sec. III (Eqs. 18-33) take K_ss and F_ss only 
 compiled static residual r(q) = K_ss s - F_ss(theta) and its Jacobian at a reference
 state (hub, twist and blades at zero, balls opposed at 0 and pi so that the ball force of
 Eq. 23b vanishes), never from the runtime's own branch seeds.  Numbers quoted from the
-paper are those of the table in ``shared/paper/NOTES.md`` (with m_h = 0.0704 kg).
+paper are those of the table in ``docs/modelling.md`` (with m_h = 0.0704 kg).
 """
 
 from __future__ import annotations
