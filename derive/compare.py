@@ -29,10 +29,8 @@ evaluation at random points (``_check_24b``).
 
 from __future__ import annotations
 
-import os
 import pathlib
 import random
-import tempfile
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -42,7 +40,7 @@ import mpmath
 import sympy as sp
 from sympy.polys.matrices import DomainMatrix
 
-from . import appendix, modes
+from . import appendix, keys, modes
 from .integrals import BladeIntegral, parse_integral_symbol
 from .model import Model, derive
 from .paper import eq12, subsystem_coordinates
@@ -728,19 +726,7 @@ def write_report(out_dir, comparison: Comparison | None = None) -> pathlib.Path:
     c = comparison if comparison is not None else compare()
     text = render_markdown(c)
     path = out_dir / "compare-paper.md"
-    fd, tmp = tempfile.mkstemp(prefix=".compare-paper.", suffix=".tmp", dir=out_dir)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    keys.atomic_write(path, text)  # 0644 like every other output, via a temporary file and a rename
     return path
 
 

@@ -1,6 +1,6 @@
 """Energies of the three kinds of component, and their share of Lagrange's equations.
 
-Kinematics (paper Sec. II, with NOTES.md facts 2 and 6).  The frame h turns with the
+Kinematics (paper Sec. II, with docs/modelling.md §2 and §6).  The frame h turns with the
 hub, phi_total = Omega t + phi, so its rate is Omega + phi_d (Omega constant).  A vector
 a h2 + b h3 has the absolute rate (a_d - phi_total_d b) h2 + (b_d + phi_total_d a) h3.
 
@@ -270,7 +270,7 @@ def blade(n_modes: int, form: str = "exact") -> Template:
 def _drag_kinematics(n_modes: int, form: str):
     """v_n and the levers a3 . dR/dq_k (v_h, w_h, phi, eta...).
 
-    "exact": both from the kinematics (NOTES.md fact 6, the twist lever keeps the hub
+    "exact": both from the kinematics (docs/modelling.md §6, the twist lever keeps the hub
     offset and the foreshortening); "paper": Eqs. (8b) and (8c) as printed.
     """
     alg, eta, f = _blade_setup(n_modes)

@@ -92,9 +92,20 @@ def _peak(cfg_no_ab: Config, lo: float, hi: float) -> tuple[float, float]:
     return float(res.x), float(-res.fun)
 
 
+REPORT_FILES = ("report.md", "report.html", "compare-paper.md")
+
+
+def clear_previous_report(out: Path) -> None:
+    """Remove a previous run's report before any new figure is written: a run that is
+    interrupted leaves no old report beside new figures as if it were complete."""
+    for name in REPORT_FILES:
+        (Path(out) / name).unlink(missing_ok=True)
+
+
 def run_paper(out: Path, fine: bool = False, executor: str = "process", progress: bool = True) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    clear_previous_report(out)
     g = Grids.fine() if fine else Grids.coarse()
     cfg = paper_config()
     one = cfg.replace(blades__missing=[3])

@@ -293,3 +293,36 @@ def test_limit_cycle_branch_progress_bar_without_total(monkeypatch, capsys):
     assert code == 0, err
     assert "orbit branch" in err and "3" in err and "test end" in out
     assert np.isfinite(hopf.rpm)
+
+
+# -- item 13: an interrupted paper run leaves no old report; every output is 0644 -----------------------------
+
+
+def test_interrupted_paper_run_leaves_no_old_report(tmp_path, monkeypatch):
+    from autobal.runtime import paper
+
+    for name in paper.REPORT_FILES:
+        (tmp_path / name).write_text("a previous run's report\n")
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(paper, "paper_config", interrupted)  # the first step after the output folder
+    with pytest.raises(KeyboardInterrupt):
+        paper.run_paper(tmp_path, progress=False)
+    assert not [n for n in paper.REPORT_FILES if (tmp_path / n).exists()]
+
+
+def test_compare_paper_report_is_written_0644(tmp_path, monkeypatch):
+    import stat as st
+
+    from autobal.derive import compare
+
+    monkeypatch.setattr(compare, "render_markdown", lambda c: "# comparison\n")
+    old = os.umask(0o022)
+    try:
+        path = compare.write_report(tmp_path, comparison=object())
+    finally:
+        os.umask(old)
+    assert st.S_IMODE(path.stat().st_mode) == 0o644 and path.read_text() == "# comparison\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["compare-paper.md"]
