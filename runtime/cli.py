@@ -130,10 +130,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default="out/paper", help="output directory (default out/paper)")
     c.set_defaults(func=cmd_compare_paper)
     _add_cache_command(sub)
+    _add_config_command(sub)
+    p.add_argument("--version", action=_VersionAction, help="print the version and the source key of the committed models")
     from . import commands
 
     commands.add_commands(sub)
     _add_strict(sub)
+    _fill_help(sub)
     return p
 
 
@@ -342,6 +345,81 @@ def _plausibility(args) -> None:
         raise UserError(f"{problems[0]} (refused under --strict)")
     for text in problems:
         warnings.warn(f"{text}; --strict makes this an error", PlausibilityWarning)
+
+
+# -- --version, config, option help --------------------------------------------------------------------
+
+
+def version_text() -> str:
+    """The version, and the source key of each committed model (read from its manifest, no derivation)."""
+    from .. import __version__
+    from .committed import COMMITTED
+    from .loader import generated_root
+
+    lines = [f"autobal {__version__}"]
+    for st in COMMITTED:
+        try:
+            manifest = json.loads((generated_root() / st.slug() / "manifest.json").read_text())
+            key = str(manifest.get("source_key", "?"))
+        except (OSError, ValueError):
+            key = "missing"
+        lines.append(f"committed model {st.slug()}: source key {key}")
+    return "\n".join(lines)
+
+
+class _VersionAction(argparse.Action):
+    def __init__(self, option_strings, dest, help=None):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(version_text())
+        parser.exit(0)
+
+
+def cmd_config(args) -> int:
+    print(config_mod.to_toml(_config(args.config)), end="")
+    return 0
+
+
+def _add_config_command(sub) -> None:
+    k = sub.add_parser("config", help="print the default config (or FILE merged onto it) as TOML, with units")
+    k.add_argument("--config", help="TOML config file to merge onto the defaults (default: none, the paper's rotor)")
+    k.set_defaults(func=cmd_config)
+
+
+#: Help of the options that the verbs share, by destination (units and meaning).
+OPTION_HELP = {
+    "config": "TOML config file, SI units, naming only what it changes (default: the paper's rotor; "
+              "see `autobal config`)",
+    "rpm": "shaft speed, rpm",
+    "rpm_from": "first speed of the range, rpm",
+    "rpm_to": "last speed of the range, rpm",
+    "steps": "number of speeds in the range",
+    "branch": "which fixed points: balanced, merged, opposed, all, or none (no balls)",
+    "json": "print one JSON object on stdout (the interface's fields) instead of a table",
+    "executor": "how independent pieces run: serial, process (a local pool on every core) or dask",
+    "scheduler": "dask.distributed scheduler address, e.g. tcp://host:8786 (with --executor dask; "
+                 "default: a local cluster)",
+    "t_end": "simulated time, s",
+    "out": "output directory",
+    "grid": "starts per ball angle (grid x grid runs)",
+    "c_b_max": "upper end of the c_b search, kg/s",
+    "fine": "publication grids (slower)",
+}
+
+
+def _fill_help(sub) -> None:
+    """Give every option a help text with its unit, and its default where it has one."""
+    for parser in sub.choices.values():
+        for action in parser._actions:
+            if not action.option_strings or action.help == argparse.SUPPRESS or action.dest == "help":
+                continue
+            text = action.help or OPTION_HELP.get(action.dest, "")
+            default = action.default
+            shows_default = "default" in text
+            if not shows_default and default not in (None, False, argparse.SUPPRESS) and action.nargs != 0:
+                text = f"{text} (default: {default})" if text else f"default: {default}"
+            action.help = text.replace("%", "%%") if "%(" not in text else text
 
 
 if __name__ == "__main__":  # pragma: no cover

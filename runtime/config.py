@@ -366,6 +366,29 @@ def implausible(cfg: Config, rpms=()) -> list[str]:
     return out
 
 
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v + '"'
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f'"{k}" = {_toml_value(x)}' for k, x in sorted(v.items())) + " }" if v else "{}"
+    return repr(v)
+
+
+def to_toml(cfg: Config) -> str:
+    """``cfg`` as a config file that ``loads`` reads back, each key with its unit and meaning."""
+    lines = ["# autobal model configuration (TOML, SI units); a file names only what it changes."]
+    for section, keys in SCHEMA.items():
+        lines += ["", f"[{section}]"]
+        for key, spec in keys.items():
+            value = cfg.get(section, key)
+            lines.append(f"{key} = {_toml_value(value)}".ljust(32) + f"# {spec.doc}")
+    return "\n".join(lines) + "\n"
+
+
 def load(path: str | Path | None) -> Config:
     """The configuration of ``path`` (None: the defaults)."""
     if path is None:
