@@ -523,6 +523,27 @@ def speed_decay(vf: VectorField, t, x, windows: int = 8) -> float:
     return float(math.exp(slope * (t[-1] - t[0])))
 
 
+MIN_CLOSING_RETURNS = 6  # section points needed to call a geometric approach
+
+
+def closing_in(red: np.ndarray) -> tuple[int, float] | None:
+    """(lag, factor per return) when the section points approach a cycle of ``lag`` points
+    geometrically: the distances |p_(k+lag) - p_k| fall steadily (at least 80 % of the steps
+    down, DECAY_FACTOR overall, a log-linear fit with negative slope); None for a torus or chaos,
+    whose distances do not fall."""
+    for lag in range(1, MAX_PERIODIC_POINTS + 1):
+        if len(red) - lag < MIN_CLOSING_RETURNS:
+            break
+        d = np.maximum(np.max(np.abs(red[lag:] - red[:-lag]), axis=1), 1e-300)
+        steps = d[lag:] < d[:-lag]  # compare a point of the cycle with the same point one turn later
+        if not len(steps) or steps.mean() < 0.8 or d[-1] / d[0] > DECAY_FACTOR:
+            continue
+        slope = np.polyfit(np.arange(len(d)), np.log(d), 1)[0]
+        if slope < 0:
+            return lag, float(math.exp(slope * lag))
+    return None
+
+
 def classify(vf: VectorField, t, x, section_index: int, section_value: float = 0.0, angle: bool = False,
              lyap: Lyapunov | None = None, direction: int = 0) -> Motion:
     """Classify the settled trajectory (t, x) (transient already discarded).
@@ -532,7 +553,8 @@ def classify(vf: VectorField, t, x, section_index: int, section_value: float = 0
     largest Lyapunov exponent ``lyap`` is clearly negative);
     "unsettled" (no verdict: run longer) with fewer than 3 crossings of the section on
     ``section_index``; periodic with finitely many distinct Poincare points (at most
-    MAX_PERIODIC_POINTS); else chaotic when the exponent is clearly positive
+    MAX_PERIODIC_POINTS), or when the points still close in geometrically on such a cycle
+    (``closing_in``: a slowly attracting orbit, not a torus); else chaotic when the exponent is clearly positive
     (lambda T_return > CHAOS_EXPONENT and > 3 standard errors), quasi-periodic otherwise.
     """
     sc = vf.scales
@@ -558,6 +580,12 @@ def classify(vf: VectorField, t, x, section_index: int, section_value: float = 0
     distinct = distinct_points(red[len(red) // 2:], SECTION_TOL)
     if distinct <= MAX_PERIODIC_POINTS and len(red) // 2 >= 2 * distinct:
         return Motion("periodic", distinct, red, ret, lyap, speed, f"{distinct} distinct section points; {lam_text}")
+    closing = closing_in(red)
+    if closing is not None:  # a slowly attracting orbit: the run ended before its points met
+        lag, ratio = closing
+        return Motion("periodic", lag, red, ret, lyap, speed,
+                      f"the section points close in on a cycle of {lag} by a factor {ratio:.3g} per return "
+                      f"(a slowly attracting orbit); {lam_text}")
     if lyap is None:
         return Motion("quasi-periodic", distinct, red, ret, None, speed,
                       f"{distinct} distinct section points; no Lyapunov exponent computed")

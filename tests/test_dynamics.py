@@ -134,6 +134,29 @@ def test_classify_periodic_van_der_pol():
     assert abs(lyap.exponent) < 0.01
 
 
+def test_classify_slowly_attracting_orbit_is_periodic_not_quasi_periodic():
+    """Issue 14 item 12: a stable orbit approached slowly (here by a factor ~0.78 per turn) leaves
+    many distinct section points at the end of a run; it is periodic, not quasi-periodic."""
+    a = 0.02
+
+    def f(x):
+        r2 = x[0] ** 2 + x[1] ** 2
+        return np.array([a * x[0] * (1 - r2) - x[1], a * x[1] * (1 - r2) + x[0]])
+
+    def jac(x):
+        r2 = x[0] ** 2 + x[1] ** 2
+        return np.array([[a * (1 - r2) - 2 * a * x[0] ** 2, -1 - 2 * a * x[0] * x[1]],
+                         [1 - 2 * a * x[0] * x[1], a * (1 - r2) - 2 * a * x[1] ** 2]])
+
+    vf = dyn.VectorField(f, jac, 2)
+    t, x = settled(vf, [1.6, 0.0], 2.0, 100.0, 20001)
+    tc, xc = dyn.section(t, x, 0, 0.0, direction=-1)
+    assert dyn.distinct_points(xc[len(xc) // 2:], dyn.SECTION_TOL) > 4  # the old rule's quasi-periodic case
+    m = dyn.classify(vf, t, x, 0, 0.0, direction=-1)
+    assert m.kind == "periodic" and m.distinct == 1, m.reason
+    assert "slowly attracting" in m.reason
+
+
 def test_classify_quasi_periodic_torus():
     vf = pair(van_der_pol(), van_der_pol(omega=math.sqrt(2.0)))
     t, x = settled(vf, [2.0, 0.0, 2.0, 0.0], 50.0, 400.0, 40001)
