@@ -100,12 +100,16 @@ def test_symlinked_artifact_directory_is_never_loaded(tmp_path, monkeypatch, man
     assert (evil_dir / "libautobal_model.so").exists()  # the link was removed, not what it points to
 
 
-def test_symlinked_library_file_is_never_loaded(tmp_path, monkeypatch):
+def _genuine_and_evil(tmp_path, monkeypatch):
+    """A cache holding TINY's genuine artifacts, and an evil library outside it: (model, bin dir, marker, evil)."""
     _isolated(tmp_path, monkeypatch)
     good = loader.load(TINY)
-    bin_dir = good.report.binary_dir
     marker = tmp_path / "marker"
-    evil = _evil_library(tmp_path / "elsewhere", marker)
+    return good, good.report.binary_dir, marker, _evil_library(tmp_path / "elsewhere", marker)
+
+
+def test_symlinked_library_file_is_never_loaded(tmp_path, monkeypatch):
+    good, bin_dir, marker, evil = _genuine_and_evil(tmp_path, monkeypatch)
     (bin_dir / "libautobal_model.so").unlink()
     (bin_dir / "libautobal_model.so").symlink_to(evil)
     _vouching_manifest(bin_dir, good.report.binary_key)  # even a manifest that vouches for it
@@ -137,11 +141,7 @@ def test_symlinked_source_directory_with_tampered_c_is_never_compiled(tmp_path, 
 
 
 def test_replaced_library_is_not_loaded_and_a_symbol_less_one_is_one_line(tmp_path, monkeypatch):
-    _isolated(tmp_path, monkeypatch)
-    good = loader.load(TINY)
-    bin_dir = good.report.binary_dir
-    marker = tmp_path / "marker"
-    evil = _evil_library(tmp_path / "elsewhere", marker)
+    good, bin_dir, marker, evil = _genuine_and_evil(tmp_path, monkeypatch)
     shutil.copyfile(evil, bin_dir / "libautobal_model.so")  # the manifest stays the genuine one
     again, text = _load_quietly()
     assert not marker.exists() and "checksum mismatch" in text
