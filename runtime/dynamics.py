@@ -544,6 +544,19 @@ def closing_in(red: np.ndarray) -> tuple[int, float] | None:
     return None
 
 
+TREND_FACTOR = 0.7  # successive section points' distances fitted to fall by this over the run: unsettled
+
+
+def section_trend(red: np.ndarray) -> float:
+    """exp(slope x count) of a log-linear fit to the distances between successive section
+    points: about 1 on a torus or a chaotic attractor, below 1 while the motion still closes in."""
+    if len(red) < 2 * MIN_CLOSING_RETURNS:
+        return 1.0
+    d = np.maximum(np.max(np.abs(np.diff(red, axis=0)), axis=1), 1e-300)
+    slope = np.polyfit(np.arange(len(d)), np.log(d), 1)[0]
+    return float(math.exp(slope * len(d)))
+
+
 def classify(vf: VectorField, t, x, section_index: int, section_value: float = 0.0, angle: bool = False,
              lyap: Lyapunov | None = None, direction: int = 0) -> Motion:
     """Classify the settled trajectory (t, x) (transient already discarded).
@@ -554,7 +567,8 @@ def classify(vf: VectorField, t, x, section_index: int, section_value: float = 0
     "unsettled" (no verdict: run longer) with fewer than 3 crossings of the section on
     ``section_index``; periodic with finitely many distinct Poincare points (at most
     MAX_PERIODIC_POINTS), or when the points still close in geometrically on such a cycle
-    (``closing_in``: a slowly attracting orbit, not a torus); else chaotic when the exponent is clearly positive
+    (``closing_in``: a slowly attracting orbit, not a torus); "unsettled" while the section
+    points still drift in without a verdict (``section_trend``); else chaotic when the exponent is clearly positive
     (lambda T_return > CHAOS_EXPONENT and > 3 standard errors), quasi-periodic otherwise.
     """
     sc = vf.scales
@@ -586,6 +600,11 @@ def classify(vf: VectorField, t, x, section_index: int, section_value: float = 0
         return Motion("periodic", lag, red, ret, lyap, speed,
                       f"the section points close in on a cycle of {lag} by a factor {ratio:.3g} per return "
                       f"(a slowly attracting orbit); {lam_text}")
+    trend = section_trend(red)
+    if trend < TREND_FACTOR:  # still drifting in: neither a torus nor chaos can be told yet
+        return Motion("unsettled", distinct, red, ret, lyap, speed,
+                      f"{distinct} distinct section points, still closing in (their spread fell by {trend:.2g} "
+                      f"over the run; {lam_text}): run longer (--settle, --run)")
     if lyap is None:
         return Motion("quasi-periodic", distinct, red, ret, None, speed,
                       f"{distinct} distinct section points; no Lyapunov exponent computed")

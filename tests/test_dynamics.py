@@ -155,6 +155,11 @@ def test_classify_slowly_attracting_orbit_is_periodic_not_quasi_periodic():
     m = dyn.classify(vf, t, x, 0, 0.0, direction=-1)
     assert m.kind == "periodic" and m.distinct == 1, m.reason
     assert "slowly attracting" in m.reason
+    # approached ten times more slowly, the same run cannot tell: "unsettled", as the README promises
+    a = 0.002
+    t, x = settled(vf, [1.6, 0.0], 2.0, 100.0, 20001)
+    m = dyn.classify(vf, t, x, 0, 0.0, direction=-1)
+    assert m.kind == "unsettled", m.reason
 
 
 def test_classify_quasi_periodic_torus():
