@@ -1,6 +1,6 @@
 """Entry-by-entry comparison of the derived paper form with the appendix AS PRINTED.
 
-NOTES.md fact 3: the appendix (A1)-(A15) has typesetting errors; every disagreement
+docs/modelling.md §3: the appendix (A1)-(A15) has typesetting errors; every disagreement
 between the derived Eq. (12) matrices (``paper.eq12`` of the paper form) and the
 transcription (``appendix.printed_matrices``) is listed with the derived entry, the
 printed entry and a verdict from the curated table ``RULES``:
@@ -29,10 +29,8 @@ evaluation at random points (``_check_24b``).
 
 from __future__ import annotations
 
-import os
 import pathlib
 import random
-import tempfile
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -42,7 +40,7 @@ import mpmath
 import sympy as sp
 from sympy.polys.matrices import DomainMatrix
 
-from . import appendix, modes
+from . import appendix, keys, modes
 from .integrals import BladeIntegral, parse_integral_symbol
 from .model import Model, derive
 from .paper import eq12, subsystem_coordinates
@@ -471,7 +469,7 @@ def _check_e_cc(derived) -> str:
                     part = sp.expand(x - x.xreplace({_E_CC: 0}))
                     parts.append(f"{name}({i},{j}): {sp.sstr(part)}")
     return (
-        "The hub eccentricity e_cc (Table 3; a hub centre-of-mass offset along h2, NOTES.md) "
+        "The hub eccentricity e_cc (Table 3; a hub centre-of-mass offset along h2, docs/modelling.md) "
         f"appears in {len(parts)} derived entries: " + "; ".join(parts) + ". The appendix has no "
         "e_cc (its I_c, J_blisk, F_imb have no hub term), so every entry and hub force is compared "
         "with e_cc = 0."
@@ -728,19 +726,7 @@ def write_report(out_dir, comparison: Comparison | None = None) -> pathlib.Path:
     c = comparison if comparison is not None else compare()
     text = render_markdown(c)
     path = out_dir / "compare-paper.md"
-    fd, tmp = tempfile.mkstemp(prefix=".compare-paper.", suffix=".tmp", dir=out_dir)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    keys.atomic_write(path, text)  # 0644 like every other output, via a temporary file and a rename
     return path
 
 
