@@ -454,7 +454,9 @@ def render(r: dict) -> str:
         s = r["sweep"]
         out += [f"## Sweep throughput ({s['points']} speeds, one blade lost, with AB)", "",
                 f"One branch (balanced: Newton + eigenvalues), serial: {_s(s['balanced_serial'])} s for {s['points']} speeds.", "",
-                "Every fixed point (`--branch all`: multi-start Newton, eigenvalues of each):", "",
+                "Every fixed point (`--branch all`: the balanced state from the nonlinear clamped rotor, the pattern "
+                "grids and the deflated multistart of docs/fixed_points.md, eigenvalues of each; until 2026-12-14 a "
+                "gated multistart that took 0.065 s per speed serially and could miss states):", "",
                 "| executor | wall (s) | points per second |", "|---|---|---|",
                 f"| serial | {_s(s['serial'])} | {s['per_second_serial']:.1f} |",
                 f"| process pool ({m['cores']} workers) | {_s(s['process'])} | {s['per_second_process']:.1f} |", "",
