@@ -25,8 +25,8 @@ deflected; checked in the tests).  So a fixed point either
 nothing new when the tracing is complete, and any state it does find is reported too.
 
 Arrays are SI: q in m and rad, residuals in N and N m.  Stability comes from the
-eigenvalues of A = df/dx at (q, 0) (compiled Jacobian): stable when the largest real
-part is below -tol, tol = ``STABILITY_RTOL`` times the spectral radius.
+eigenvalues of A = df/dx at (q, 0) (compiled Jacobian): stable when every eigenvalue
+decays faster than its own resolution (a per-mode tolerance, ``stability``).
 """
 
 from __future__ import annotations
