@@ -197,10 +197,16 @@ def stability(model, p, q) -> Stability:
     second is the eigensolver's absolute error on a balanced matrix.  ``tolerance`` is the
     margin that applies to ``max_real``: stable == (max_real < -tolerance)."""
     x = np.concatenate([q, np.zeros_like(q)])
-    ev = np.linalg.eigvals(model.rhs_jacobian(x, p))
+    return _verdict(np.linalg.eigvals(model.rhs_jacobian(x, p)))
+
+
+def _verdict(ev, judged=None) -> Stability:
+    """The rule of ``stability`` applied to the eigenvalues ``judged`` (default: all of ``ev``;
+    the resolution rho is always that of the whole spectrum)."""
+    judged = ev if judged is None else judged
     noise = 1e3 * np.finfo(float).eps * float(np.abs(ev).max())  # STABILITY_NOISE
-    margin = float(np.max(ev.real + STABILITY_RTOL * np.abs(ev) + noise))
-    max_re = float(ev.real.max())
+    margin = float(np.max(judged.real + STABILITY_RTOL * np.abs(judged) + noise))
+    max_re = float(judged.real.max())
     return Stability(ev, max_re, margin - max_re, margin < 0)
 
 
@@ -483,10 +489,7 @@ def transverse_stability(model, p, q, n_neutral: int) -> Stability:
     if n_neutral <= 0:
         return st
     ev = st.eigenvalues
-    keep = np.argsort(np.abs(ev))[n_neutral:]
-    ev_t = ev[keep]
-    max_re = float(ev_t.real.max())
-    return Stability(ev, max_re, st.tolerance, max_re < -st.tolerance)
+    return _verdict(ev, ev[np.argsort(np.abs(ev))[n_neutral:]])
 
 
 FAMILY_SAMPLES = 2000  # members sampled at most (the grid per free angle shrinks with the family's dimension)

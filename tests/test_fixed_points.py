@@ -143,7 +143,7 @@ def test_deflated_newton_leaves_a_known_root(rng):
     for e in found:
         d = eqm.Deflation(scale, lay.balls, [e.q.copy()])
         res = eqm.newton(model, p, e.q + 1e-4 * scale * rng.normal(size=lay.n_dof), deflation=d)
-        assert not (res.converged and eqm._same(eqm._finish(model, p, "?", res.q, lay).q, e.q, lay))
+        assert not (res.converged and eqm._same(res.q, e.q, lay)), e.branch
 
 
 def test_one_ball_balances_only_at_gamma_one():
