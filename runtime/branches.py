@@ -263,8 +263,7 @@ class _Tracer:
                 edge = self.hi if v > self.hi else self.lo
                 if abs(edge - prev.y[-1]) <= 1e-9 * max(1.0, abs(edge)):
                     return f"reached the end of the range at {edge:g}"
-                y = self.curve.correct(prev.y + (pt.y - prev.y) * (edge - prev.y[-1]) / (v - prev.y[-1]), prev.t,
-                                       extra=lambda yy: (yy[-1] - edge, np.eye(len(yy))[-1]))
+                y = self.curve.land(prev, pt, edge)
                 if y is not None:
                     pts.append(self.point(Point(y, pt.t), direction))
                 return f"reached the end of the range at {edge:g}"

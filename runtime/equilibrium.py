@@ -438,8 +438,7 @@ def ball_mass_continuation(model, p, lay: Layout, cl: Clamped, s_start: float) -
     for n, pt in enumerate(curve.trace(y0, t0, 0.02)):
         if pt.y[-1] <= 1.0:  # the configured mass is on the branch: the state there decides
             a = prev if prev is not None else pt
-            y = curve.correct(a.y + (pt.y - a.y) * ((a.y[-1] - 1.0) / max(a.y[-1] - pt.y[-1], 1e-300)), a.t,
-                              extra=lambda yy: (yy[-1] - 1.0, np.eye(len(yy))[-1]))
+            y = curve.land(a, pt, 1.0)
             return BallMassFold(s_start, None, None if y is None else q_of(y), n + 1,
                                 "" if y is not None else "the ball-mass continuation could not land on s = 1")
         if prev is not None and pt.t[-1] > 0 >= prev.t[-1]:  # s turned: a fold
@@ -519,12 +518,8 @@ def family_members(model, p, lay: Layout, cl: Clamped, n_sample: int = 48):
         q[lay.hub] = 0.0
         q[lay.balls[:2]] = th
         q[free] = combo
-        sub = Subproblem(model, q, rows, rows)
-        res = newton(sub, p, q[rows])
-        qq = sub.full(res.q)
-        full = float(np.abs(model.static_residual(qq, p)).max())
-        out.append((combo, qq, NewtonResult(qq, res.converged and full <= max(1e-9, 10 * res.residual_raw),
-                                            res.residual, full, res.iterations, res.message)))
+        res = newton_held(model, p, q, rows)
+        out.append((combo, res.q, res))
     return out, (a - half, a + half) if half < math.pi else (a - math.pi, a + math.pi)
 
 
@@ -627,14 +622,21 @@ def balanced_family(model, p, lay: Layout, cl: Clamped, base: dict) -> Equilibri
     return eq
 
 
+def newton_held(model, p, q, free) -> NewtonResult:
+    """Newton on the rows and coordinates ``free``, the others held at q; converged only if the
+    whole residual is then as small (the held rows are satisfied by construction)."""
+    sub = Subproblem(model, q, free, free)
+    res = newton(sub, p, np.asarray(q, float)[free])
+    qq = sub.full(res.q)
+    full = float(np.abs(model.static_residual(qq, p)).max())
+    return NewtonResult(qq, res.converged and full <= max(1e-9, 10 * res.residual_raw), res.residual, full,
+                        res.iterations, res.message)
+
+
 def _finish_fixed_balls(model, p, seed, lay) -> Equilibrium:
     """Newton on the non-ball coordinates with the balls held (the degenerate balanced case)."""
-    sub = Subproblem(model, seed, lay.non_ball, lay.non_ball)
-    res = newton(sub, p, seed[lay.non_ball])
-    q = sub.full(res.q)
-    full = model.static_residual(q, p)
-    res = NewtonResult(q, res.converged and float(np.abs(full).max()) <= max(1e-9, 10 * res.residual_raw),
-                       res.residual, float(np.abs(full).max()), res.iterations, res.message)
+    res = newton_held(model, p, seed, lay.non_ball)
+    q = res.q
     eq = Equilibrium("balanced", q, res, True)
     if res.converged:
         eq.stability = stability(model, p, q)

@@ -115,6 +115,13 @@ class Curve:
             return y
         return None
 
+    def land(self, a: Point, b: Point, value: float):
+        """The curve point between a and b where the last coordinate equals ``value`` (an end
+        of a range, a homotopy's target): y, or None."""
+        w = (value - a.y[-1]) / (b.y[-1] - a.y[-1]) if b.y[-1] != a.y[-1] else 0.0
+        unit = np.eye(len(a.y))[-1]
+        return self.correct(a.y + w * (b.y - a.y), a.t, extra=lambda yy: (yy[-1] - value, unit))
+
     def step(self, pt: Point, h: float):
         """One predictor-corrector step of length h from pt: a Point, or None."""
         y = self.correct(pt.y + h * pt.t * self.scale, pt.t)
