@@ -136,12 +136,14 @@ def test_deflation_step_is_the_newton_step_of_the_deflated_residual(rng):
 
 
 def test_deflated_newton_leaves_a_known_root(rng):
-    """Started next to a known root, deflated Newton converges to another root or none."""
+    """Started next to a known root, deflated Newton converges to another root or none (the
+    root is deflated in every ball labelling, as ``all_equilibria`` does: the balls are
+    identical, so a relabelled root is the same state)."""
     cfg, model, p, lay = _setup(7500.0, blades__missing=[3])
     found = [e for e in eqm.equilibria(model, p, "all") if e.converged]
     scale = eqm._coordinate_scale(model, p, lay, [e.q for e in found])
     for e in found:
-        d = eqm.Deflation(scale, lay.balls, [e.q.copy()])
+        d = eqm.Deflation(scale, lay.balls, eqm._relabellings(e.q, lay))
         res = eqm.newton(model, p, e.q + 1e-4 * scale * rng.normal(size=lay.n_dof), deflation=d)
         assert not (res.converged and eqm._same(res.q, e.q, lay)), e.branch
 
