@@ -287,21 +287,26 @@ def _coordinate_scale(model, p, lay: Layout, qs) -> np.ndarray:
 class Clamped:
     """The rotor with the hub held centred, solved on the nonlinear residual.
 
-    ``q``: that state, balls at zero resultant; ``force``: the hub rows there without the
-    balls (N); ``target``: the resultant sum_k (cos th_k, sin th_k) that balances, = N gamma_nl
-    (cos alpha, sin alpha)."""
+    ``q``: that state, balls at zero resultant; ``target``: the resultant sum_k (cos th_k,
+    sin th_k) that cancels the hub rows' force without the balls, = N gamma_nl (cos alpha,
+    sin alpha)."""
 
     q: np.ndarray
     newton: NewtonResult
-    force: np.ndarray
     target: np.ndarray
     gamma: float  # |target| / N: gamma_nl, the nonlinear counterpart of Eq. (26)
 
 
-def clamped_rotor(model, p, lay: Layout) -> Clamped:
+def _zero_resultant(lay: Layout) -> np.ndarray:
+    """q = 0 with the balls equally spaced (no net ball force, for 2 or more balls)."""
     q0 = np.zeros(lay.n_dof)
     if lay.n_balls >= 2:
-        q0[lay.balls] = np.linspace(0, 2 * np.pi, lay.n_balls, endpoint=False)  # zero resultant
+        q0[lay.balls] = np.linspace(0, 2 * np.pi, lay.n_balls, endpoint=False)
+    return q0
+
+
+def clamped_rotor(model, p, lay: Layout) -> Clamped:
+    q0 = _zero_resultant(lay)
     delta, _, _ = _linear_response(model, p, q0, lay, clamp_hub=True)
     sub = Subproblem(model, q0, lay.elastic, lay.elastic)
     res = newton(sub, p, (q0 + delta)[lay.elastic])
@@ -324,7 +329,7 @@ def clamped_rotor(model, p, lay: Layout) -> Clamped:
         target = np.linalg.solve(B, -force)
     except np.linalg.LinAlgError:  # no ball force (standstill or massless balls)
         target = np.array([math.inf, 0.0])
-    return Clamped(q, res, force, target, float(np.hypot(*target)) / lay.n_balls)
+    return Clamped(q, res, target, float(np.hypot(*target)) / lay.n_balls)
 
 
 def _clamped_by_speed(model, p, sub: Subproblem, z0, steps: int = 10) -> NewtonResult:
@@ -373,9 +378,7 @@ def _linear_response(model, p, q0, lay: Layout, clamp_hub: bool):
 def sync_force(model, p, lay: Layout):
     """(u, q_base): the ball resultant sum(cos, sin) / N_ball that balances, from the model
     linearised with the hub clamped (Eq. 26); q_base is that linear state."""
-    q0 = np.zeros(lay.n_dof)
-    if lay.n_balls >= 2:
-        q0[lay.balls] = np.linspace(0, 2 * np.pi, lay.n_balls, endpoint=False)  # zero net ball force
+    q0 = _zero_resultant(lay)
     delta, J0, r0 = _linear_response(model, p, q0, lay, clamp_hub=True)
     r_hub = r0[lay.hub] + J0[np.ix_(lay.hub, lay.elastic)] @ delta[lay.elastic]
     cap = lay.n_balls * _p(model, p, "m_b") * _p(model, p, "R_b") * _p(model, p, "Omega") ** 2
@@ -538,12 +541,13 @@ def _runs(values, flags):
     return out
 
 
-def balanced(model, p, lay: Layout) -> Equilibrium:
+def balanced(model, p, lay: Layout, cl: Clamped | None = None) -> Equilibrium:
     """The balanced state (hub centred), or why there is none, decided on the nonlinear
-    residual; ``gamma`` is Eq. (26)'s linearised estimate, reported only."""
+    residual; ``gamma`` is Eq. (26)'s linearised estimate, reported only.  ``cl``: the
+    hub-clamped rotor, if already solved."""
     N = lay.n_balls
     gamma_lin = linear_gamma(model, p, lay)
-    cl = clamped_rotor(model, p, lay)
+    cl = clamped_rotor(model, p, lay) if cl is None else cl
     g = cl.gamma
     ratio = tip_ratio(model, p, cl.q)
     if ratio > TIP_RANGE:  # the blades alone deflect beyond the model's range: it cannot answer
@@ -690,7 +694,7 @@ def _elastic_at(model, p, q, rows, z0, max_it: int = 25):
     return z, bool(np.abs(r / rs).max() < 1e-9)
 
 
-def pattern_states(model, p, lay: Layout, pat: Pattern) -> list[Equilibrium]:
+def pattern_states(model, p, lay: Layout, pat: Pattern, cl: Clamped | None = None) -> list[Equilibrium]:
     """Every fixed point with the balls in ``pat`` (unclassified: branch "?").
 
     With the hub at a (cos psi, sin psi) and the balls in the pattern at psi, the ball rows
@@ -701,8 +705,8 @@ def pattern_states(model, p, lay: Layout, pat: Pattern) -> list[Equilibrium]:
     response is continued along each ray from the hub-clamped state (natural continuation in
     a: the blades' in-range sheet; their out-of-range roots are not followed, see
     ``tip_ratio``).  Completeness at this resolution is checked against the brute force of
-    the tests."""
-    cl = clamped_rotor(model, p, lay)
+    the tests.  ``cl``: the hub-clamped rotor, if already solved (the rays start from it)."""
+    cl = clamped_rotor(model, p, lay) if cl is None else cl
     el = lay.elastic
     L = max(float(p[i]) for i, n in enumerate(model.parameter_names) if n.startswith("L_")) \
         if any(n.startswith("L_") for n in model.parameter_names) else 0.1
@@ -886,12 +890,13 @@ def all_equilibria(model, p, lay: Layout, grid: int = 6) -> list[Equilibrium]:
     the range that a search meets are dropped (and deflated).  Unconverged searches are
     never reported as success: when nothing converges, the best failure is returned
     (converged False)."""
-    b = balanced(model, p, lay)
+    cl = clamped_rotor(model, p, lay)  # shared by the balanced state and every pattern's rays
+    b = balanced(model, p, lay, cl)
     found: list[Equilibrium] = [b] if b.q is not None and b.converged else []
     absent = [b] if b.q is None else []
     failures = [b] if b.q is not None and not b.converged else []
     for pat in patterns(lay.n_balls):
-        for e in pattern_states(model, p, lay, pat):
+        for e in pattern_states(model, p, lay, pat, cl):
             e.branch = classify(e.q, lay)
             found.append(e)
     found = _dedupe(found, lay)
