@@ -221,6 +221,10 @@ def cmd_simulate(args) -> int:
         raise UserError(f"--integrator must be one of {', '.join(sim.INTEGRATORS)}, got {args.integrator!r}")
     if (profile is not None or motor is not None) and args.integrator != "lsoda":
         raise UserError(f"--speed-profile and --drive run on --integrator lsoda only, not {args.integrator}")
+    if args.integrator.endswith("-direct"):
+        from ..engine import direct
+
+        direct.driver()  # before any output: SettingError (exit 2) when SUNDIALS or a compiler is missing
     try:
         if motor is not None and args.rpm is None:  # a drive without --rpm starts from rest
             x0, start = drv.rest_state(analysis.model_of(cfg.structure)), "at rest, balls evenly spaced"
@@ -513,7 +517,9 @@ def add_commands(sub) -> None:
                                                    "Dataset with units, timeseries.nc)")
     s.add_argument("--rtol", type=float, default=1e-6, help="integrator relative tolerance (default 1e-6)")
     s.add_argument("--integrator", default="lsoda", help="lsoda (default: scipy, compiled f and Jacobian), cvodes "
-                   "(SUNDIALS through CasADi, no Python between steps) or idas (the residual form, sparse Newton solves)")
+                   "(SUNDIALS through CasADi, no Python between steps), idas (the residual form, sparse Newton solves), "
+                   "cvodes-direct or idas-direct (the same with SUNDIALS called from C, IDAS with KLU; need "
+                   "libsundials-dev)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_simulate)
 

@@ -26,10 +26,10 @@ class BuildError(RuntimeError):
         self.crashed = crashed
 
 
-def build(source_dir: Path, out_dir: Path, source_key: str, cc: str = CC, flags=None,
-          c_source: bytes | None = None) -> Path:
+def build(source_dir: Path | None, out_dir: Path, source_key: str, cc: str = CC, flags=None,
+          c_source: bytes | None = None, library: str = LIBRARY, libs=("-lm",)) -> Path:
     """Compile ``source_dir``'s C (or the bytes ``c_source``, already verified by the caller)
-    into ``out_dir/<LIBRARY>``, atomically.
+    into ``out_dir/<library>``, atomically, linked with ``libs``.
 
     The C is copied into the private staging directory and compiled from there, so the
     library is built from exactly the bytes whose hash enters its binary key.
@@ -39,17 +39,18 @@ def build(source_dir: Path, out_dir: Path, source_key: str, cc: str = CC, flags=
     out_dir = Path(out_dir)
     c_bytes = fileio.read_regular(Path(source_dir) / C_SOURCE) if c_source is None else bytes(c_source)
     with fileio.staging_directory(out_dir) as tmp:
-        lib, c_copy = tmp / LIBRARY, tmp / C_SOURCE
+        lib, c_copy = tmp / library, tmp / C_SOURCE
         c_copy.write_bytes(c_bytes)
-        cmd = [cc, *flags, "-shared", "-o", str(lib), str(c_copy), "-lm"]
+        cmd = [cc, *flags, "-shared", "-o", str(lib), str(c_copy), *libs]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         c_copy.unlink()
         if proc.returncode != 0:
             crashed = proc.returncode < 0 or "No space left on device" in proc.stderr
             raise BuildError(f"{cc} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}", crashed)
-        inputs = keys.binary_inputs(source_key, cc, flags, keys.sha256_bytes(c_bytes))
+        inputs = keys.binary_inputs(source_key, cc, [*flags, *libs] if tuple(libs) != ("-lm",) else flags,
+                                    keys.sha256_bytes(c_bytes))
         manifest = {"kind": BINARY_KIND, "binary_key": keys.key_of(inputs), "inputs": inputs,
-                    "files": {LIBRARY: fileio.sha256_file(lib)}}
+                    "files": {library: fileio.sha256_file(lib)}}
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
         os.chmod(tmp, 0o755)
         return fileio.publish_directory(tmp, out_dir)

@@ -240,10 +240,10 @@ def check_manifest(directory: Path, kind: str, key_field: str, expected_key: str
 _PRIVATE: dict[str, Path] = {}  # digest -> this process's private copy of a verified library
 
 
-def private_library(binary_dir: Path) -> Path:
+def private_library(binary_dir: Path, library: str = LIBRARY) -> Path:
     """A private (0700 directory) copy of the library in ``binary_dir``, of exactly the bytes
     that matched the manifest; what ctypes and CasADi's ``external`` then load."""
-    data = read_artifact(binary_dir, [LIBRARY])[LIBRARY]
+    data = read_artifact(binary_dir, [library])[library]
     digest = keys.sha256_bytes(data)
     path = _PRIVATE.get(digest)
     if path is not None and path.is_file():
@@ -330,27 +330,41 @@ def ensure_binary(source_dir: Path, source_key: str, slug: str, report: LoadRepo
         warn_artifact(report, f"no C compiler ({CC!r}): running the model in CasADi's virtual machine (slower)")
         return None
     c_bytes = read_artifact(source_dir, [C_SOURCE])[C_SOURCE]
-    inputs = keys.binary_inputs(source_key, CC, list(CFLAGS), keys.sha256_bytes(c_bytes))
-    bkey = keys.key_of(inputs)
+    from .build import BuildError
+
+    try:
+        built, reused = ensure_library(slug, c_bytes, source_key, list(CFLAGS), report=report)
+    except BuildError as e:
+        warn_artifact(report, f"compilation failed, using CasADi's virtual machine: {str(e).splitlines()[0]}")
+        return None
+    report.binary_dir, report.binary_reused = built, reused
+    return built
+
+
+def ensure_library(slug: str, c_bytes: bytes, source_key: str, flags: list[str], libs=("-lm",),
+                   library: str = LIBRARY, report: LoadReport | None = None) -> tuple[Path, bool]:
+    """(directory, reused) of a valid library compiled from ``c_bytes`` in ``<cache>/bin``, keyed by
+    ``keys.binary_inputs`` (source key, hash of the C, compiler, flags and libraries, platform).
+    Raises ``build.BuildError`` when the compiler rejects the C (``EnvironmentFailure`` if it crashed)."""
+    report = report or LoadReport()
+    linked = [*flags, *libs] if tuple(libs) != ("-lm",) else list(flags)
+    bkey = keys.key_of(keys.binary_inputs(source_key, CC, linked, keys.sha256_bytes(c_bytes)))
     report.binary_key = bkey
     out = cache_dir("bin") / binary_dir_name(slug, bkey)
     if _reusable(out, BINARY_KIND, "binary_key", bkey, report, f"compiled library {out}", "rebuilding"):
-        report.binary_dir, report.binary_reused = out, True
-        return out
+        return out, True
     from .build import BuildError, build
 
     try:
-        built = build(source_dir, out, source_key, CC, CFLAGS, c_source=c_bytes)
+        built = build(None, out, source_key, CC, flags, c_source=c_bytes, library=library, libs=libs)
     except BuildError as e:
         if e.crashed:
             raise EnvironmentFailure(f"the C compiler {CC!r} crashed: {str(e).splitlines()[0]}") from None
-        warn_artifact(report, f"compilation failed, using CasADi's virtual machine: {str(e).splitlines()[0]}")
-        return None
+        raise
     except OSError as e:
         raise os_failure(out, e, "cannot build the library in") from None
     _verify_new(built, BINARY_KIND, "binary_key", bkey, f"compiled library {built} does not verify after building")
-    report.binary_dir, report.binary_reused = built, False
-    return built
+    return built, False
 
 
 def warn_artifact(report: LoadReport, text: str) -> None:

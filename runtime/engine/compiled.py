@@ -53,6 +53,10 @@ class CFunction:
         self._fn = getattr(lib, name)
         self._fn.restype = ctypes.c_int
         work = getattr(lib, f"{name}_work")
+        #: addresses of <name>, <name>_work and <name>_sparsity_out (CasADi's C API), for C callers
+        #: in this process (``direct.py``'s SUNDIALS driver)
+        self.addresses = tuple(ctypes.cast(getattr(lib, s), ctypes.c_void_p).value
+                               for s in (name, f"{name}_work", f"{name}_sparsity_out"))
         sz = [_int() for _ in range(4)]
         if work(*[ctypes.byref(s) for s in sz]):
             raise RuntimeError(f"{name}_work failed")

@@ -37,7 +37,7 @@ from typing import Callable
 import numpy as np
 from scipy.integrate import odeint
 
-from .errors import NumericalError
+from .errors import IntegrationError, NumericalError
 
 TWO_PI = 2.0 * math.pi
 
@@ -59,6 +59,9 @@ class VectorField:
     n: int
     angles: tuple[int, ...] = ()
     scale: np.ndarray | None = None
+    #: (model, p) when f and jac are exactly ``model.rhs(., p)`` and ``model.rhs_jacobian(., p)`` of a
+    #: compiled model: shooting then integrates in C (``direct.py``'s CVODES with sensitivities)
+    compiled: tuple | None = None
 
     @property
     def scales(self) -> np.ndarray:
@@ -75,17 +78,53 @@ def _banded(J: np.ndarray, blocks: int) -> np.ndarray:
     return ab
 
 
-def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None):
+#: CVODES settings of ``flow(method="direct")``: BDF up to order 5.  Shooting runs at rtol 1e-10, where
+#: the steps are small enough for BDF-5's stability wedge; capped at order 3 (the transients' setting)
+#: the end states of a 16 ms segment were 1e-7 (scaled) from LSODA's and Newton stalled at that level.
+FLOW_OPTIONS = {"max_order": 5}
+
+
+#: How shooting integrates ("lsoda" or "direct"); measured (BENCHMARKS.md, region II): one 10 ms
+#: segment of the 7500 rpm orbit with its 58 tangents takes 250 ms on LSODA's augmented system and
+#: 717 ms on CVODES's sensitivities, 41% of it in SUNDIALS's dense back substitutions (one per tangent
+#: per Newton iteration, where LSODA's block-banded solve takes all tangents at once).
+SHOOTING_METHOD = "lsoda"
+
+
+def method_for(vf: VectorField, wanted: str | None = None) -> str:
+    """``wanted`` (default ``SHOOTING_METHOD``) where it can run: "direct" (CVODES in C, ``direct.py``)
+    needs ``vf`` to be a compiled model's field and SUNDIALS here; else "lsoda"."""
+    if (wanted or SHOOTING_METHOD) != "direct" or vf.compiled is None or \
+            not hasattr(vf.compiled[0].functions["rhs"], "addresses"):
+        return "lsoda"
+    from . import direct
+
+    return "direct" if direct.available() else "lsoda"
+
+
+def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None, method: str = "lsoda"):
     """Integrate over the grid ``t`` (t[0] is the start).
 
     Returns (x (len(t), n), V (n, k) at t[-1] or None).  ``tangents`` (n, k) are the
     initial tangent vectors, each of the state's magnitudes (``diag(scale)`` gives the
-    state-transition matrix times diag(scale)).
+    state-transition matrix times diag(scale)).  ``method``: "lsoda" (scipy; the tangents as an
+    augmented system) or "direct" (``method_for``: CVODES in C, the tangents as forward
+    sensitivities in the error test; the same tolerances).
     """
     x0 = np.asarray(x0, float)
     n = vf.n
     sc = vf.scales
     atol = rtol * sc if atol is None else atol
+    if method == "direct":
+        from . import direct
+
+        model, p = vf.compiled
+        try:
+            xs, V, _ = direct.cvodes(model, p, x0, np.asarray(t, float)[1:], float(t[0]), rtol,
+                                     np.broadcast_to(np.asarray(atol, float), (n,)), FLOW_OPTIONS, tangents=tangents)
+        except IntegrationError as e:
+            raise FloatingPointError(f"integration failed: {e}") from None
+        return np.vstack([x0[None, :], xs]), V
     if tangents is None:
         xs, info = odeint(lambda x, _t: vf.f(x), x0, t, Dfun=lambda x, _t: vf.jac(x), rtol=rtol, atol=atol,
                           full_output=True, mxstep=10_000_000)
@@ -185,7 +224,8 @@ class Condition:
 
 
 def _newton(family: Callable[[float], VectorField], X, T: float, mu: float, conditions: list[Condition],
-            free_mu: bool, winding, tol: float, max_iter: int, rtol: float, d_mu: float, log, arc=None):
+            free_mu: bool, winding, tol: float, max_iter: int, rtol: float, d_mu: float, log, arc=None,
+            method: str | None = None):
     """Damped Newton on the multiple-shooting equations (see ``shoot``); returns (X, T, mu, M, res, it).
 
     ``arc`` = (tau, z_pred) adds the pseudo-arclength equation tau . (z - z_pred) = 0 on
@@ -201,15 +241,17 @@ def _newton(family: Callable[[float], VectorField], X, T: float, mu: float, cond
     shift = _shift(vf, winding)
     N = m * n + 1 + int(free_mu)
 
+    how = method_for(vf, method)
+
     def evaluate(X, T, mu, with_jacobian):
         f = family(mu)
         ends, Ms = [], []
         for i in range(m):
             if with_jacobian:
-                xs, V = flow(f, X[i], np.array([0.0, T / m]), np.diag(sc), rtol=rtol)
+                xs, V = flow(f, X[i], np.array([0.0, T / m]), np.diag(sc), rtol=rtol, method=how)
                 Ms.append(V / sc[None, :])  # the state-transition matrix of segment i
             else:
-                xs = flow(f, X[i], np.array([0.0, T / m]), rtol=rtol)[0]
+                xs = flow(f, X[i], np.array([0.0, T / m]), rtol=rtol, method=how)[0]
             ends.append(xs[-1])
         nxt = np.vstack([X[1:], X[:1] + shift])
         r = np.concatenate([((np.array(ends) - nxt) / sc).ravel(),
@@ -236,8 +278,8 @@ def _newton(family: Callable[[float], VectorField], X, T: float, mu: float, cond
             A[rows, j * n:(j + 1) * n] -= np.eye(n)
             A[rows, m * n] = f.f(ends[i]) / sc / m
             if free_mu:
-                ep = flow(family(mu + d_mu), X[i], np.array([0.0, T / m]), rtol=rtol)[0][-1]
-                em = flow(family(mu - d_mu), X[i], np.array([0.0, T / m]), rtol=rtol)[0][-1]
+                ep = flow(family(mu + d_mu), X[i], np.array([0.0, T / m]), rtol=rtol, method=how)[0][-1]
+                em = flow(family(mu - d_mu), X[i], np.array([0.0, T / m]), rtol=rtol, method=how)[0][-1]
                 A[rows, -1] = (ep - em) / (2 * d_mu) / sc
         for k, c in enumerate(conditions):
             A[m * n + k, :n] = c.row
@@ -280,14 +322,16 @@ def _orbit(X, T, winding, M, res, it) -> PeriodicOrbit:
     return PeriodicOrbit(X[0].copy(), T, tuple(winding), X.copy(), M, mult, res, it, X.shape[0])
 
 
-def _nodes(vf: VectorField, x0, period: float, m: int, rtol: float) -> np.ndarray:
+def _nodes(vf: VectorField, x0, period: float, m: int, rtol: float, method: str | None = None) -> np.ndarray:
     """Multiple-shooting nodes from integrating the guess (x0 alone for one segment)."""
     x0 = np.asarray(x0, float)
-    return flow(vf, x0, np.linspace(0.0, period, m + 1), rtol=rtol)[0][:m] if m > 1 else x0[None, :].copy()
+    if m <= 1:
+        return x0[None, :].copy()
+    return flow(vf, x0, np.linspace(0.0, period, m + 1), rtol=rtol, method=method_for(vf, method))[0][:m]
 
 
 def shoot(vf: VectorField, x0, period: float, winding=None, segments: int = 1, tol: float = 1e-9,
-          max_iter: int = 30, rtol: float = 1e-10, nodes=None, log=None) -> PeriodicOrbit:
+          max_iter: int = 30, rtol: float = 1e-10, nodes=None, log=None, method: str | None = None) -> PeriodicOrbit:
     """Newton on the (multiple-)shooting residual from the guess (x0, period).
 
     Unknowns: ``segments`` start points and T.  Equations: each segment's end equals the
@@ -298,16 +342,17 @@ def shoot(vf: VectorField, x0, period: float, winding=None, segments: int = 1, t
     keep the Newton matrix well conditioned when the orbit is strongly unstable (each
     segment's transition matrix is moderate where their product is not).
     ``log(iteration, residual, step, period, mu)`` is called after each Newton step.
+    ``method``: how the segments are integrated (``method_for``; default ``SHOOTING_METHOD``).
     Raises ``ShootingError`` if Newton does not converge.
     """
     sc = vf.scales
     winding = tuple(winding) if winding is not None else (0,) * len(vf.angles)
     x0 = np.asarray(x0, float)
-    X = np.array(nodes, float).reshape(segments, vf.n) if nodes is not None else _nodes(vf, x0, period, segments, rtol)
+    X = np.array(nodes, float).reshape(segments, vf.n) if nodes is not None else _nodes(vf, x0, period, segments, rtol, method)
     normal = vf.f(x0) / sc
     phase = Condition(normal, lambda _mu, c=float(normal @ (x0 / sc)): c)
     X, T, _, M, res, it = _newton(lambda _mu: vf, X, float(period), 0.0, [phase], False, winding, tol, max_iter,
-                                  rtol, 0.0, log)
+                                  rtol, 0.0, log, method=method)
     return _orbit(X, T, winding, M, res, it)
 
 

@@ -20,7 +20,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import odeint
 
 from .equilibrium import wrap_degrees
 from .errors import IntegrationError
@@ -113,6 +112,8 @@ def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, atol=None, progress=Non
         counts[1] += 1
         return model.rhs_jacobian(x, p if p_at is None else p_at(tt))
 
+    from scipy.integrate import odeint  # here: scipy.integrate costs 0.3 s to import, the direct integrators skip it
+
     crit = [c for c in (tcrit or ()) if t0 < c < t1]
     x, info = odeint(f, x0, t, Dfun=jac, rtol=rtol, atol=atol, full_output=True, mxstep=5_000_000,
                      tcrit=crit or None)
@@ -129,7 +130,7 @@ def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, atol=None, progress=Non
     return t, x, counts[0], counts[1]
 
 
-INTEGRATORS = ("lsoda", "cvodes", "idas")
+INTEGRATORS = ("lsoda", "cvodes", "idas", "cvodes-direct", "idas-direct")
 
 
 def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event], rpm: float,
@@ -141,7 +142,9 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
     its parameter vector; ``x0`` the initial state of ``structure``'s model.
     ``integrator``: "lsoda" (scipy, compiled f and Jacobian called from Python), "cvodes"
     (SUNDIALS through CasADi on the compiled functions, no Python between steps) or "idas"
-    (SUNDIALS IDAS on the residual form with sparse Newton solves); ``runtime/engine/sundials.py``.
+    (SUNDIALS IDAS on the residual form with sparse Newton solves), ``runtime/engine/sundials.py``;
+    "cvodes-direct" and "idas-direct": the same methods with SUNDIALS called from C on the compiled
+    library (no CasADi; IDAS with KLU), ``runtime/engine/direct.py``.
     The same tolerances every way.  ``profile`` (a ``speed.Profile``): the speed follows it
     inside the integrator (``rpm`` is then ignored; LSODA only, the speed being a function of t
     evaluated in Python).
@@ -153,6 +156,10 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
             raise ValueError(f"a speed profile runs on LSODA only (the speed is a function of time in Python), "
                              f"not on {integrator}")
         from . import sundials
+        if integrator.endswith("-direct"):
+            from . import direct
+
+            direct.driver()  # SettingError now, before any phase, if SUNDIALS is missing
     events = sorted(events, key=lambda e: e.time)
     dt = grid_step(profile.max_rpm(t_end) if profile is not None else rpm, points_per_rev)
     phases: list[Phase] = []
@@ -166,7 +173,9 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
             names = model.parameter_names
             p_at = profile.apply(p, names.index("Omega"), names.index("Omega_dot"))
         if t1 > t0 and integrator != "lsoda":
-            step = sundials.integrate_phase if integrator == "cvodes" else sundials.integrate_phase_idas
+            step = {"cvodes": sundials.integrate_phase, "idas": sundials.integrate_phase_idas,
+                    "cvodes-direct": direct.integrate_phase if integrator == "cvodes-direct" else None,
+                    "idas-direct": direct.integrate_phase_idas if integrator == "idas-direct" else None}[integrator]
             t, xs, n_rhs, n_jac, stats = step(model, p, x, t0, t1, dt, rtol, progress=progress)
         elif t1 > t0:
             t, xs, n_rhs, n_jac = integrate_phase(model, p, x, t0, t1, dt, rtol, progress=progress, p_at=p_at,
@@ -175,7 +184,7 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
             t, xs, n_rhs, n_jac = np.array([t0]), x[None, :], 0, 0
         if integrator != "lsoda" and len(xs) > 1:
             t_out = time.perf_counter()
-            load, tips = sundials.outputs_on_grid(model, p, xs)
+            load, tips = (direct.outputs_on_grid if integrator.endswith("-direct") else sundials.outputs_on_grid)(model, p, xs)
             stats.seconds_inside += time.perf_counter() - t_out
         else:
             out = np.array([model.outputs(xi, p if p_at is None else p_at(ti)) for ti, xi in zip(t, xs)], dtype=object)

@@ -329,7 +329,7 @@ def table3_integrators(repeats: int = 3, rtol: float = 1e-6, reference_rtol: flo
         phases = sim.simulate(load_model, cfg.structure, p_of, x0, 3.5, events, 15000.0, 40, rt, None, integrator)
         return time.perf_counter() - t, phases
 
-    walls = {"lsoda": [], "cvodes": []}
+    walls = {"lsoda": [], "cvodes": [], "cvodes-direct": [], "idas-direct": []}
     last = {}
     for _ in range(repeats):
         for k in walls:
@@ -355,8 +355,9 @@ def table3_integrators(repeats: int = 3, rtol: float = 1e-6, reference_rtol: flo
                           "n_steps": sum(ph.n_steps for ph in v)} for k, v in last.items()}}
     med = {k: v["median"] for k, v in out["wall"].items()}
     out["share_compiled"] = {"lsoda": lsoda_inside(last["lsoda"]) / med["lsoda"],
-                             "cvodes": sum(ph.seconds_inside for ph in last["cvodes"]) / walls["cvodes"][-1]}
-    print(f"  table3: lsoda {med['lsoda']:.2f} s, cvodes {med['cvodes']:.2f} s, cvodes+VM {w_vm:.2f} s", file=sys.stderr)
+                             **{k: sum(ph.seconds_inside for ph in last[k]) / walls[k][-1]
+                                for k in ("cvodes", "cvodes-direct", "idas-direct")}}
+    print("  table3: " + ", ".join(f"{k} {v:.2f} s" for k, v in med.items()) + f", cvodes+VM {w_vm:.2f} s", file=sys.stderr)
     return out
 
 
@@ -381,7 +382,8 @@ def transient_whole_process(repeats: int = 5) -> dict:
     exe = str(Path(sys.executable).with_name("autobal"))
     base = dict(os.environ)
     envs = {"lsoda": (base, "lsoda"), "cvodes": (base, "cvodes"),
-            "cvodes_vm": (dict(base, AUTOBAL_CC="/nonexistent/cc"), "cvodes")}
+            "cvodes_vm": (dict(base, AUTOBAL_CC="/nonexistent/cc"), "cvodes"),
+            "cvodes-direct": (base, "cvodes-direct"), "idas-direct": (base, "idas-direct")}
     for env, integ in envs.values():  # warm the cache (compile or VM fallback once, outside the timing)
         _cli_simulate(exe, integ, env)
     samples = {k: [] for k in envs}
@@ -484,11 +486,12 @@ def step_costs(blades=(8, 16, 32, 64), n_modes: int = 5, t_end: float = 0.01, lo
 
     from ...structure import Structure
     from ..engine import simulate as sim
-    from ..engine import sundials
+    from ..engine import direct, sundials
     from ..engine.config import defaults
     from ..engine.loader import load_model as load
 
     rows = []
+    methods = ("lsoda", "cvodes", "idas", "cvodes-direct", "idas-direct")
     for nb in blades:
         st = Structure(n_blades=nb, n_modes=n_modes, missing=(1,), n_balls=2, form="exact")
         m = load(st)
@@ -498,7 +501,7 @@ def step_costs(blades=(8, 16, 32, 64), n_modes: int = 5, t_end: float = 0.01, lo
         dt = sim.grid_step(15000.0, 40)
         t = np.linspace(0.0, t_end, int(round(t_end / dt)) + 1)
         row = {"blades": nb, "dof": m.n_dof}
-        samples = {"lsoda": [], "cvodes": [], "idas": []}
+        samples = {"lsoda": [], "cvodes": [], "idas": [], "cvodes-direct": [], "idas-direct": []}
         for _ in range(repeats):
             tt = time.perf_counter()
             _, info = odeint(lambda y, _t: m.rhs(y, p), x, t, Dfun=lambda y, _t: m.rhs_jacobian(y, p), rtol=1e-6,
@@ -506,7 +509,8 @@ def step_costs(blades=(8, 16, 32, 64), n_modes: int = 5, t_end: float = 0.01, lo
             w = time.perf_counter() - tt
             row["lsoda"] = {"wall": w, "steps": int(info["nst"][-1]), "n_rhs": int(info["nfe"][-1]), "n_jac": int(info["nje"][-1])}
             samples["lsoda"].append(w / max(1, row["lsoda"]["steps"]))
-            for name, fn in (("cvodes", sundials.integrate_phase), ("idas", sundials.integrate_phase_idas)):
+            for name, fn in (("cvodes", sundials.integrate_phase), ("idas", sundials.integrate_phase_idas),
+                             ("cvodes-direct", direct.integrate_phase), ("idas-direct", direct.integrate_phase_idas)):
                 tt = time.perf_counter()
                 _, _, nr, nj, stt = fn(m, p, x, 0.0, t_end, dt, 1e-6)
                 w = time.perf_counter() - tt
@@ -516,23 +520,25 @@ def step_costs(blades=(8, 16, 32, 64), n_modes: int = 5, t_end: float = 0.01, lo
             row[k]["per_step"] = float(np.median(v))
             row[k]["per_step_samples"] = v
         rows.append(row)
-        print(f"  steps {nb} blades: " + ", ".join(f"{k} {row[k]['per_step'] * 1e3:.2f} ms/step" for k in ("lsoda", "cvodes", "idas")),
+        print(f"  steps {nb} blades: " + ", ".join(f"{k} {row[k]['per_step'] * 1e3:.2f} ms/step" for k in methods),
               file=sys.stderr)
     fits = {}
-    for k in ("lsoda", "cvodes", "idas"):
+    for k in methods:
         nbs = np.log([r["blades"] for r in rows])
         fits[k] = float(np.polyfit(nbs, np.log([r[k]["per_step"] for r in rows]), 1)[0])
     out = {"n_modes": n_modes, "t_end": t_end, "rows": rows, "exponent": fits}
     # the largest rotor over the long run: today's path and the new path that was fastest per run above
     big = rows[-1]
-    best = min(("cvodes", "idas"), key=lambda k: big[k]["wall"])
+    best = min(methods[1:], key=lambda k: big[k]["wall"])
+    step_of = {"cvodes": sundials.integrate_phase, "idas": sundials.integrate_phase_idas,
+               "cvodes-direct": direct.integrate_phase, "idas-direct": direct.integrate_phase_idas}
     st = Structure(n_blades=big["blades"], n_modes=n_modes, missing=(1,), n_balls=2, form="exact")
     m = load(st)
     p = defaults().replace(blades__count=big["blades"], blades__modes=n_modes, blades__missing=[1]).parameters(15000.0, st.present)
     x = np.zeros(m.n_state)
     x[m.n_dof - 2:m.n_dof] = [1.0, 2.5]
     long = {}
-    for k, fn in (("lsoda", sim.integrate_phase), (best, sundials.integrate_phase if best == "cvodes" else sundials.integrate_phase_idas)):
+    for k, fn in (("lsoda", sim.integrate_phase), (best, step_of[best])):
         tt = time.perf_counter()
         r = fn(m, p, x, 0.0, long_t_end, sim.grid_step(15000.0, 40), 1e-6)
         long[k] = {"wall": time.perf_counter() - tt, "n_rhs": r[2], "n_jac": r[3]}
@@ -568,8 +574,14 @@ def region2_timings(repeats: int = 3, basin_points: int = 8) -> dict:
     def orbit_7500():
         return dyn.shoot(r75.field, guess.orbit.x0, guess.period, segments=segs, tol=r2.ORBIT_TOL, rtol=r2.ORBIT_RTOL)
 
-    t75 = alternate({"7500": orbit_7500}, repeats)["7500"]
+    def orbit_7500_direct():
+        return dyn.shoot(r75.field, guess.orbit.x0, guess.period, segments=segs, tol=r2.ORBIT_TOL, rtol=r2.ORBIT_RTOL,
+                         method="direct")
+
+    both = alternate({"7500": orbit_7500, "7500_direct": orbit_7500_direct}, repeats)
+    t75 = both["7500"]
     o75 = orbit_7500()
+    o75d = orbit_7500_direct()
     grid = 24
     angles = [(i * 360.0 / grid, j * 360.0 / grid) for i in range(grid) for j in range(grid)]
     rng = np.random.default_rng(0)
@@ -584,6 +596,9 @@ def region2_timings(repeats: int = 3, basin_points: int = 8) -> dict:
             "stable_trivial": orb.trivial_error, "orbit_7500": t75, "orbit_7500_period": o75.period,
             "orbit_7500_segments": segs, "orbit_7500_max_multiplier": float(np.max(np.abs(o75.nontrivial))),
             "orbit_7500_trivial": o75.trivial_error, "branch_points": len(br.points),
+            "orbit_7500_direct": both["7500_direct"], "orbit_7500_direct_period": o75d.period,
+            "orbit_7500_direct_max_multiplier": float(np.max(np.abs(o75d.nontrivial))),
+            "orbit_7500_direct_trivial": o75d.trivial_error,
             "basin_points": basin_points, "basin_serial": b["serial"], "basin_process": b["process"],
             "basin_per_second_serial": basin_points / b["serial"]["median"],
             "basin_per_second_process": basin_points / b["process"]["median"]}
@@ -766,8 +781,11 @@ def render(r: dict) -> str:
         t = r["table3_integrators"]
         med = {k: v["median"] for k, v in t["wall"].items()}
         labels = {"lsoda": "LSODA, compiled f and Jacobian (today's path)", "cvodes": "CVODES via CasADi, compiled f and Jacobian",
-                  "cvodes_vm": "CVODES via CasADi, CasADi-VM f and Jacobian"}
-        walls = {"lsoda": _s(t["wall"]["lsoda"]), "cvodes": _s(t["wall"]["cvodes"]), "cvodes_vm": f"{t['wall_cvodes_vm']:.2f} (once)"}
+                  "cvodes_vm": "CVODES via CasADi, CasADi-VM f and Jacobian",
+                  "cvodes-direct": "CVODES from C (direct.py), dense LU", "idas-direct": "IDAS from C (direct.py), residual form, KLU"}
+        labels = {k: v for k, v in labels.items() if k in t["counts"]}
+        walls = {k: _s(t["wall"][k]) for k in labels if k in t["wall"]}
+        walls["cvodes_vm"] = f"{t['wall_cvodes_vm']:.2f} (once)"
         out += [f"## Table 3 run by integrator (3.5 s at 15000 rpm, two losses, with AB; rtol {t['rtol']:g}, in-process)", "",
                 "| integrator | wall (s) | f | Jacobian | steps | phase 2 peak / final (N) | phase 3 peak / final (N) |",
                 "|---|---|---|---|---|---|---|"]
@@ -777,24 +795,31 @@ def render(r: dict) -> str:
                        f"{L[1][0]:.2f} / {L[1][1]:.2f} | {L[2][0]:.2f} / {L[2][1]:.2f} |")
         R = t["reference_loads"]
         out += [f"| reference: LSODA at rtol {t['reference_rtol']:g} | | | | | {R[1][0]:.2f} / {R[1][1]:.2f} | {R[2][0]:.2f} / {R[2][1]:.2f} |", "",
-                f"Ratio LSODA / CVODES (compiled): **{med['lsoda'] / med['cvodes']:.2f}x**; CVODES-VM / CVODES (compiled): "
-                f"{t['wall_cvodes_vm'] / med['cvodes']:.1f}x. Share of wall time inside compiled code: LSODA "
-                f"{100 * t['share_compiled']['lsoda']:.0f}% (counts x the median cost of one bare call), CVODES "
-                f"{100 * t['share_compiled']['cvodes']:.0f}% (time inside the integrator call and the mapped outputs). "
+                "Ratios of medians, LSODA / each: " + ", ".join(f"{k} **{med['lsoda'] / med[k]:.2f}x**" for k in med if k != "lsoda")
+                + f"; CVODES-VM / CVODES (compiled): {t['wall_cvodes_vm'] / med['cvodes']:.1f}x. Share of wall time inside "
+                f"compiled code: LSODA {100 * t['share_compiled']['lsoda']:.0f}% (counts x the median cost of one bare call), "
+                + ", ".join(f"{k} {100 * v:.0f}%" for k, v in t["share_compiled"].items() if k != "lsoda")
+                + " (time inside the integrator call and the outputs on the grid). "
                 "The phase 2 final load (mean of 1.9-2.0 s) is of balls still moving and the phase 3 peak follows from "
                 "where they are at 2.0 s: both vary by several percent between integrators and tolerances (compare the "
                 "reference row); the phase 2 peak and the phase 3 steady load do not.", ""]
     if "transient" in r:
         t = r["transient"]
-        labels = {"lsoda": "LSODA, compiled", "cvodes": "CVODES via CasADi, compiled", "cvodes_vm": "CVODES via CasADi, CasADi VM"}
+        labels = {"lsoda": "LSODA, compiled", "cvodes": "CVODES via CasADi, compiled", "cvodes_vm": "CVODES via CasADi, CasADi VM",
+                  "cvodes-direct": "CVODES from C (direct.py)", "idas-direct": "IDAS from C (direct.py), KLU"}
+        labels = {k: v for k, v in labels.items() if k in t}
         out += ["## The 0.2 s blade-loss transient, whole process (15000 rpm, blade 3 lost at t = 0, with AB; `autobal simulate`)", "",
                 "| integrator | whole process (s) | in-process integration (s) | f | Jacobian | peak (N) | final (N) |",
                 "|---|---|---|---|---|---|---|"]
         for k, label in labels.items():
             v = t[k]
             out.append(f"| {label} | {_s(v['wall'])} | {_s(v['inside'])} | {v['n_rhs']} | {v['n_jac']} | {v['peak']:.2f} | {v['final']:.2f} |")
-        out += ["", f"Ratio CVODES-VM / CVODES compiled, whole process: **{t['cvodes_vm']['wall']['median'] / t['cvodes']['wall']['median']:.1f}x**; "
-                f"LSODA / CVODES: {t['lsoda']['wall']['median'] / t['cvodes']['wall']['median']:.2f}x.", ""]
+        vm = t["cvodes_vm"]["wall"]["median"]
+        out += ["", "Ratios of medians, whole process, CVODES-VM / each: " + ", ".join(
+                f"{k} **{vm / t[k]['wall']['median']:.1f}x**" for k in labels if k != "cvodes_vm")
+                + f"; LSODA / CVODES: {t['lsoda']['wall']['median'] / t['cvodes']['wall']['median']:.2f}x. The direct "
+                "integrators skip importing scipy.integrate (0.3 s); what remains of the whole process is Python's and "
+                "numpy's start-up, the config and the model's load and equilibrium.", ""]
     if "sweep" in r:
         s = r["sweep"]
         out += [f"## Sweep throughput ({s['points']} speeds, one blade lost, with AB)", "",
@@ -831,19 +856,22 @@ def render(r: dict) -> str:
         g = r["steps"]
         out += [f"## Cost of one integrator step against the blade count ({g['n_modes']} modes, one blade lost, 2 balls; "
                 f"{g['t_end']:g} s at 15000 rpm from the balls kicked, rtol 1e-6)", "",
-                "| blades | DOF | LSODA: steps, ms/step | CVODES (dense LU): steps, ms/step | IDAS (sparse LU): steps, ms/step |",
-                "|---|---|---|---|---|"]
+                "Steps and milliseconds per step of each integrator:", ""]
+        names = {"lsoda": "LSODA", "cvodes": "CVODES via CasADi (dense LU)", "idas": "IDAS via CasADi (CSparse)",
+                 "cvodes-direct": "CVODES from C (dense LU)", "idas-direct": "IDAS from C (KLU)"}
+        names = {k: v for k, v in names.items() if k in g["exponent"]}
+        out += ["| blades | DOF | " + " | ".join(names.values()) + " |", "|---|---|" + "---|" * len(names)]
         for row in g["rows"]:
             cell = lambda k: f"{row[k]['steps']}, {row[k]['per_step'] * 1e3:.2f}"
-            out.append(f"| {row['blades']} | {row['dof']} | {cell('lsoda')} | {cell('cvodes')} | {cell('idas')} |")
+            out.append(f"| {row['blades']} | {row['dof']} | " + " | ".join(cell(k) for k in names) + " |")
         e = g["exponent"]
         L = g["long"]
         other = [k for k in L if k not in ("lsoda", "t_end", "blades")][0]
         out += ["", "Seconds per step: LSODA wall / steps; CVODES and IDAS the time inside the integrator call / steps "
                 "(building the CasADi integrator, about 0.1-0.7 s per phase, excluded). "
-                f"Fitted exponent of seconds per step against the blade count: LSODA **{e['lsoda']:.2f}**, CVODES "
-                f"**{e['cvodes']:.2f}**, IDAS **{e['idas']:.2f}** (medians of {len(g['rows'][0]['lsoda'].get('per_step_samples', [0]))} alternated runs per point; the long run once). {L['blades']} blades, {L['t_end']:g} s simulated: "
-                f"LSODA {L['lsoda']['wall']:.1f} s ({L['lsoda']['n_rhs']} f, {L['lsoda']['n_jac']} df/dx), {other.upper()} "
+                "Fitted exponent of seconds per step against the blade count: " + ", ".join(
+                    f"{names[k]} **{e[k]:.2f}**" for k in names) + f" (medians of {len(g['rows'][0]['lsoda'].get('per_step_samples', [0]))} alternated runs per point; the long run once). {L['blades']} blades, {L['t_end']:g} s simulated: "
+                f"LSODA {L['lsoda']['wall']:.1f} s ({L['lsoda']['n_rhs']} f, {L['lsoda']['n_jac']} df/dx), {names.get(other, other)} "
                 f"{L[other]['wall']:.1f} s ({L[other]['n_rhs']} f, {L[other]['n_jac']} Jacobians): ratio "
                 f"{L['lsoda']['wall'] / L[other]['wall']:.2f}x.", ""]
     if "region2" in r:
@@ -859,6 +887,13 @@ def render(r: dict) -> str:
                 f"branch): **{_s(g['orbit_7500'])} s**; T = {g['orbit_7500_period'] * 1e3:.3f} ms, largest multiplier "
                 f"{g['orbit_7500_max_multiplier']:.1f}, trivial within {g['orbit_7500_trivial']:.1e}. At 7500 rpm no orbit "
                 "attracts (the settled motion is chaotic), so no simulation settles onto it.",
+                *([f"- the same orbit shot with CVODES's forward sensitivities in C (`shoot(method=\"direct\")`): "
+                   f"**{_s(g['orbit_7500_direct'])} s** ({g['orbit_7500']['median'] / g['orbit_7500_direct']['median']:.2f}x "
+                   f"against LSODA's augmented system); T = {g['orbit_7500_direct_period'] * 1e3:.3f} ms, largest multiplier "
+                   f"{g['orbit_7500_direct_max_multiplier']:.1f}, trivial within {g['orbit_7500_direct_trivial']:.1e}. "
+                   "Shooting keeps LSODA (dynamics.SHOOTING_METHOD): CVODES back-substitutes each of the 58 tangents "
+                   "separately in every Newton iteration, LSODA's block-banded solve takes them together."]
+                  if "orbit_7500_direct" in g else []),
                 f"- basins at 7500 rpm, {g['basin_points']} of the 24 x 24 starts (3 s settle + 1 s window each): "
                 f"serial {_s(g['basin_serial'])} s = **{g['basin_per_second_serial']:.2f} points/s**; process pool "
                 f"{_s(g['basin_process'])} s = **{g['basin_per_second_process']:.2f} points/s** "

@@ -69,7 +69,7 @@ class Rotor:
         p = cfg.parameters(rpm, cfg.structure.present)
         balls = tuple(i for i, c in enumerate(model.coordinates) if c.startswith("phi_b"))
         vf = dyn.VectorField(lambda x: model.rhs(x, p), lambda x: model.rhs_jacobian(x, p), model.n_state, balls,
-                             state_scale(model.coordinates))
+                             state_scale(model.coordinates), compiled=(model, p))
         return cls(cfg, rpm, model, p, vf)
 
     @property

@@ -1,0 +1,240 @@
+"""SUNDIALS called directly from C on the compiled model: the integrators "cvodes-direct" and "idas-direct".
+
+The driver (``templates/sundials_driver.c``, model independent) is compiled once per machine into
+the cache (``<cache>/bin/sundials-driver-<key>/``, keyed like a model library: the hash of its C,
+the compiler, flags and linked libraries), linked with the system's SUNDIALS (CVODES, IDAS, KLU;
+Debian: ``libsundials-dev``).  Python passes it the addresses of the model library's CasADi C API
+(``CFunction.addresses``); one call integrates a whole phase with dense output on the grid, so no
+Python, ctypes or CasADi runs between steps.
+
+- ``integrate_phase`` (CVODES): x' = f(x, p), BDF with Newton on the compiled df/dx (dense LU),
+  absolute tolerance ``rtol * state_scale`` per state, as LSODA's.
+- ``integrate_phase_idas`` (IDAS): the residual form F(y, y') = [q' - q_d; E(q, q_d, q_d')] = 0 on
+  y = x = [q; q_d]; the Newton matrix [cj I, -I; dE/dq, dE/dq_d + cj M] is assembled sparse from the
+  compiled dE/dq, dE/dq_d and M and factored by KLU, so a step costs O(blades), not O(N^3).
+- ``flow_with_sensitivities`` (CVODES): x(t) and the state-transition matrix applied to tangent
+  vectors, S' = (df/dx) S (forward sensitivities, staggered, in the error test), for shooting.
+
+State order: ``CompiledModel.coordinates``, x = [q; q_d].  Without SUNDIALS's headers and libraries
+these integrators raise ``SettingError`` with one line saying what to install; nothing else changes.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import time
+from importlib import resources
+
+import numpy as np
+
+from ...artifacts import DRIVER_CFLAGS, DRIVER_LIBRARY, DRIVER_LIBS, DRIVER_SOURCE
+from .errors import IntegrationError, SettingError
+from .sundials import Stats
+from .tolerances import state_scale
+
+#: Settings of both integrators.  BDF capped at order 3 as in ``sundials.DEFAULT_OPTIONS`` (the
+#: blades' lightly damped modes sit near the imaginary axis, outside BDF-4/5's stability wedges).
+DEFAULT_OPTIONS = {"max_order": 3, "max_steps": 10_000_000, "max_step": 0.0}
+
+_D, _P = ctypes.c_double, ctypes.POINTER(ctypes.c_double)
+_V = ctypes.c_void_p
+_MSG = 512
+_LOADED: dict[str, ctypes.CDLL] = {}  # binary key -> this process's loaded driver
+
+
+def driver() -> ctypes.CDLL:
+    """The compiled driver (built on first use, then from the cache); ``SettingError`` without SUNDIALS."""
+    from . import cache
+    from .build import BuildError
+
+    c_bytes = resources.files("autobal.runtime.engine.templates").joinpath(DRIVER_SOURCE).read_bytes()
+    from ... import keys
+
+    source_key = keys.sha256_bytes(c_bytes)
+    loaded = _LOADED.get(source_key)
+    if loaded is not None:
+        return loaded
+    if keys.compiler_identity(cache.CC) is None:
+        raise SettingError(f"the direct SUNDIALS integrators need a C compiler ({cache.CC!r} not found)")
+    try:
+        out, _ = cache.ensure_library("sundials-driver", c_bytes, source_key, list(DRIVER_CFLAGS), DRIVER_LIBS,
+                                      DRIVER_LIBRARY)
+    except BuildError as e:
+        why = next((ln for ln in str(e).splitlines() if "error" in ln or "cannot find" in ln), str(e).splitlines()[0])
+        raise SettingError("the direct SUNDIALS integrators need SUNDIALS's C headers and libraries (Debian: "
+                           f"apt-get install libsundials-dev); the compiler said: {why.strip()[:200]}") from None
+    try:
+        lib = ctypes.CDLL(str(cache.private_library(out, DRIVER_LIBRARY)))
+    except OSError as e:
+        raise SettingError(f"the SUNDIALS driver will not load ({str(e).splitlines()[0][:200]}); "
+                           "fix: autobal cache clean") from None
+    lib.ab_cvodes.restype = ctypes.c_int
+    lib.ab_cvodes.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _D, _P,
+                              ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, ctypes.c_int, _P, _P, _P, _P, ctypes.c_char_p,
+                              ctypes.c_int]
+    lib.ab_idas.restype = ctypes.c_int
+    lib.ab_idas.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _P, _D,
+                            _P, ctypes.c_int, ctypes.c_long, _D, _P, _P, ctypes.c_char_p, ctypes.c_int]
+    lib.ab_idas_matrix.restype = ctypes.c_int
+    lib.ab_idas_matrix.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, _P]
+    lib.ab_outputs.restype = ctypes.c_int
+    lib.ab_outputs.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, _V, _V, _V, ctypes.c_int, _P]
+    lib.ab_sundials_version.restype = ctypes.c_char_p
+    _LOADED[source_key] = lib
+    return lib
+
+
+def available() -> bool:
+    """Whether the driver builds and loads here."""
+    try:
+        driver()
+        return True
+    except SettingError:
+        return False
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(_P)
+
+
+def _addresses(model, name: str):
+    fn = model.functions[name]
+    if not hasattr(fn, "addresses"):
+        raise SettingError("the direct SUNDIALS integrators run on the compiled library; this model runs in CasADi's "
+                           "virtual machine (no C compiler)")
+    return fn.addresses
+
+
+def _grid(t0: float, t1: float, dt: float) -> np.ndarray:
+    n = max(2, int(math.ceil((t1 - t0) / dt - 1e-9)) + 1)
+    return np.linspace(t0, t1, n)
+
+
+def _options(options) -> dict:
+    opts = dict(DEFAULT_OPTIONS, **(options or {}))
+    unknown = set(opts) - set(DEFAULT_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown direct-integrator options {sorted(unknown)}; known: {sorted(DEFAULT_OPTIONS)}")
+    return opts
+
+
+def _stats(raw: np.ndarray, seconds: float) -> Stats:
+    keys = ("steps", "f_evaluations", "jacobians", "linear_setups", "error_test_failures", "nonlinear_iterations",
+            "nonlinear_failures", "sensitivity_f_evaluations")
+    st = Stats(n_rhs=int(raw[2]), n_jac=int(raw[3]), n_steps=int(raw[1]), n_lin_setups=int(raw[4]),
+               seconds_inside=seconds)
+    st.raw = {k: int(v) for k, v in zip(keys, raw[1:])}
+    return st
+
+
+def _fail(which: str, flag: int, raw: np.ndarray, msg, t0: float, t1: float):
+    text = msg.value.decode(errors="replace").strip() or f"flag {flag}"
+    return IntegrationError(f"{which} failed near t = {raw[0]:.6g} s (phase [{t0:.6g}, {t1:.6g}] s): {text[:200]}",
+                            t_reached=float(raw[0]))
+
+
+def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, tangents=None,
+           tangents_in_error_test: bool = False):
+    """One call of the driver's CVODES: (x on ``grid`` (len(grid), 2N), S at grid[-1] (2N, k) or
+    None, Stats).  ``tangents`` (2N, k): initial tangent vectors, each in the state's magnitudes.
+
+    By default the tangents stay out of the error test, so x is bit for bit that of the run
+    without them (shooting compares residuals of both kinds of run in its line search: an error
+    test on the tangents changes the steps, and so x, by about the tolerance, which at 1e-10 and a
+    multiplier of 19 stalled Newton at a scaled residual of 4e-7)."""
+    lib = driver()
+    opts = _options(options)
+    n = model.n_state
+    x0 = np.ascontiguousarray(x0, dtype=float)
+    p = np.ascontiguousarray(p, dtype=float)
+    grid = np.ascontiguousarray(grid, dtype=float)
+    atol = np.ascontiguousarray(rtol * state_scale(model.coordinates) if atol is None else atol, dtype=float)
+    if x0.shape != (n,) or atol.shape != (n,):
+        raise ValueError(f"x0 and atol must have {n} values")
+    k = 0 if tangents is None else int(np.asarray(tangents).reshape(n, -1).shape[1])
+    s0 = np.ascontiguousarray(np.asarray(tangents, dtype=float).reshape(n, -1).T) if k else np.zeros(1)
+    xs = np.empty((len(grid), n))
+    s_out = np.empty((k, n)) if k else np.zeros(1)
+    raw = np.zeros(9)
+    msg = ctypes.create_string_buffer(_MSG)
+    ti = time.perf_counter()
+    flag = lib.ab_cvodes(n, _ptr(p), *_addresses(model, "rhs"), *_addresses(model, "rhs_jacobian"), float(t0),
+                         len(grid), _ptr(grid), _ptr(x0), float(rtol), _ptr(atol), int(opts["max_order"]),
+                         int(opts["max_steps"]), float(opts["max_step"]), k, int(tangents_in_error_test), _ptr(s0), _ptr(xs), _ptr(s_out), _ptr(raw),
+                         msg, _MSG)
+    st = _stats(raw, time.perf_counter() - ti)
+    if flag != 0 or not np.all(np.isfinite(xs)):
+        raise _fail("CVODES", flag, raw, msg, t0, float(grid[-1]))
+    return xs, (s_out.T.copy() if k else None), st
+
+
+def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=None):
+    """As ``simulate.integrate_phase`` (the grid t0, t0 + dt, ..., t1; LSODA's tolerances), on CVODES
+    in C; returns (t, x (len(t), 2N), n_rhs, n_jac, Stats)."""
+    t = _grid(t0, t1, dt)
+    xs, _, st = cvodes(model, p, x0, t[1:], t0, rtol, options=options)
+    if progress is not None:
+        progress(t1 - t0)
+    return t, np.vstack([np.asarray(x0, dtype=float)[None, :], xs]), st.n_rhs, st.n_jac, st
+
+
+def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=None):
+    """As ``integrate_phase``, on IDAS in C on the residual form with KLU's sparse Newton solves."""
+    lib = driver()
+    opts = _options(options)
+    t = _grid(t0, t1, dt)
+    nq, n = model.n_dof, model.n_state
+    x0 = np.ascontiguousarray(x0, dtype=float)
+    p = np.ascontiguousarray(p, dtype=float)
+    yp0 = np.ascontiguousarray(model.rhs(x0, p), dtype=float)  # [q_d; M^-1 F]: consistent q_d'
+    atol = np.ascontiguousarray(rtol * state_scale(model.coordinates), dtype=float)
+    grid = np.ascontiguousarray(t[1:])
+    ys = np.empty((len(grid), n))
+    raw = np.zeros(9)
+    msg = ctypes.create_string_buffer(_MSG)
+    ti = time.perf_counter()
+    flag = lib.ab_idas(nq, _ptr(p), *_addresses(model, "dynamic_residual"), *_addresses(model, "residual_jacobian"),
+                       *_addresses(model, "mass_matrix"), float(t0), len(grid), _ptr(grid), _ptr(x0), _ptr(yp0),
+                       float(rtol), _ptr(atol), int(opts["max_order"]), int(opts["max_steps"]), float(opts["max_step"]),
+                       _ptr(ys), _ptr(raw), msg, _MSG)
+    st = _stats(raw, time.perf_counter() - ti)
+    if flag != 0 or not np.all(np.isfinite(ys)):
+        raise _fail("IDAS", flag, raw, msg, t0, t1)
+    if progress is not None:
+        progress(t1 - t0)
+    return t, np.vstack([x0[None, :], ys]), st.n_rhs, st.n_jac, st
+
+
+def idas_newton_matrix(model, p, x, xd, cj: float) -> np.ndarray:
+    """The sparse Newton matrix dF/dy + cj dF/dy' that ``integrate_phase_idas`` factors, assembled by
+    the driver at (y, y') = (x, xd) and returned dense (2N, 2N): for checking it against its blocks."""
+    lib = driver()
+    n = model.n_state
+    out = np.empty(n * n)
+    args = [np.ascontiguousarray(a, dtype=float) for a in (p, x, xd)]
+    flag = lib.ab_idas_matrix(model.n_dof, _ptr(args[0]), *_addresses(model, "residual_jacobian"),
+                              *_addresses(model, "mass_matrix"), _ptr(args[1]), _ptr(args[2]), float(cj), _ptr(out))
+    if flag:
+        raise IntegrationError(f"the Newton matrix could not be assembled (flag {flag})", t_reached=0.0)
+    return out.reshape(n, n).T.copy()
+
+
+def outputs_on_grid(model, p, xs) -> tuple[np.ndarray, np.ndarray]:
+    """(bearing load (len(xs), 1), blade tips (len(xs), present blades)): the compiled ``outputs`` at
+    each state, in one call of the driver (the shapes of ``simulate.Phase``)."""
+    lib = driver()
+    xs = np.ascontiguousarray(xs, dtype=float)
+    p = np.ascontiguousarray(p, dtype=float)
+    n_tips = len(model.structure.present)
+    out = np.empty(len(xs) * (1 + n_tips))
+    if lib.ab_outputs(model.n_state, len(xs), _ptr(xs), _ptr(p), *_addresses(model, "outputs"), 2, _ptr(out)):
+        raise IntegrationError("the compiled outputs failed on the grid", t_reached=0.0)
+    return out[:len(xs)].reshape(-1, 1).copy(), out[len(xs):].reshape(len(xs), n_tips)
+
+
+def flow_with_sensitivities(model, p, x0, t_end: float, tangents, rtol: float, atol=None):
+    """(x(t_end), S(t_end)) from x(0) = x0, S(0) = ``tangents`` (2N, k), on CVODES with forward
+    sensitivities S' = (df/dx) S: the state-transition matrix applied to the tangents."""
+    xs, S, _ = cvodes(model, p, x0, np.array([float(t_end)]), 0.0, rtol, atol, tangents=tangents)
+    return xs[-1], S

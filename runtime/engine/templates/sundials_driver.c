@@ -1,0 +1,513 @@
+/* autobal's integrator driver: SUNDIALS CVODES and IDAS called directly from C on the model's
+ * compiled functions (no CasADi, no Python between steps).
+ *
+ * Model independent: the caller (runtime/engine/direct.py) passes the addresses of the generated
+ * library's CasADi C API (<name>, <name>_work, <name>_sparsity_out) for the registry functions the
+ * method needs; sizes and sparsity patterns are read from them here.  Everything is allocated per
+ * call and freed before returning, so calls are reentrant (no globals).
+ *
+ *   ab_cvodes: x' = f(x, p) with x = [q; q_d] (2N), Newton on the compiled df/dx (dense LU), and
+ *              optionally forward sensitivities S' = (df/dx) S (the state-transition matrix), in
+ *              the error test or not (not: the steps, so x, are those of the run without them).
+ *   ab_idas:   F(y, y') = [q' - q_d; E(q, q_d, q_d')] = 0 with y = [q; q_d]; the Newton matrix
+ *              dF/dy + cj dF/dy' = [cj I, -I; dE/dq, dE/dq_d + cj M] is assembled sparse from the
+ *              compiled dE/dq, dE/dq_d and M and factored by KLU (no fill on the block-arrow).
+ *
+ * Return value: 0 on success, else the SUNDIALS flag (< 0) or -1000 for a bad argument; stats[0]
+ * is then the time reached and msg holds the integrator's last error message.
+ */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include <cvodes/cvodes.h>
+#include <idas/idas.h>
+#include <nvector/nvector_serial.h>
+#include <sundials/sundials_config.h>
+#include <sunlinsol/sunlinsol_dense.h>
+#include <sunlinsol/sunlinsol_klu.h>
+#include <sunmatrix/sunmatrix_dense.h>
+#include <sunmatrix/sunmatrix_sparse.h>
+
+typedef long long ci; /* casadi_int of the generated code */
+typedef int (*cfun_t)(const double **arg, double **res, ci *iw, double *w, int mem);
+typedef int (*work_t)(ci *n_arg, ci *n_res, ci *n_iw, ci *n_w);
+typedef const ci *(*sparsity_t)(ci i);
+
+/* One function of the generated library: entry points, work arrays, output patterns. */
+typedef struct {
+  cfun_t fn;
+  const double **arg;
+  double **res;
+  ci *iw;
+  double *w;
+  int n_out;
+  ci nrow[3], ncol[3], nnz[3];
+  ci *colind[3], *row[3]; /* compressed column, expanded from CasADi's compact dense form */
+  double *val[3];
+} ab_fun;
+
+static void fun_free(ab_fun *f) {
+  free(f->arg);
+  free(f->res);
+  free(f->iw);
+  free(f->w);
+  for (int i = 0; i < f->n_out; i++) {
+    free(f->colind[i]);
+    free(f->row[i]);
+    free(f->val[i]);
+  }
+  memset(f, 0, sizeof *f);
+}
+
+static int fun_init(ab_fun *f, void *fn, void *work, void *sparsity_out, int n_out) {
+  memset(f, 0, sizeof *f);
+  ci n_arg, n_res, n_iw, n_w;
+  if (!fn || !work || !sparsity_out || ((work_t)work)(&n_arg, &n_res, &n_iw, &n_w)) return -1;
+  f->fn = (cfun_t)fn;
+  f->arg = calloc(n_arg > 0 ? n_arg : 1, sizeof *f->arg);
+  f->res = calloc(n_res > 0 ? n_res : 1, sizeof *f->res);
+  f->iw = calloc(n_iw > 0 ? n_iw : 1, sizeof *f->iw);
+  f->w = calloc(n_w > 0 ? n_w : 1, sizeof *f->w);
+  f->n_out = n_out;
+  if (!f->arg || !f->res || !f->iw || !f->w) return -1;
+  for (int i = 0; i < n_out; i++) {
+    const ci *sp = ((sparsity_t)sparsity_out)(i);
+    ci nr = sp[0], nc = sp[1];
+    f->nrow[i] = nr;
+    f->ncol[i] = nc;
+    f->colind[i] = malloc((nc + 1) * sizeof(ci));
+    if (!f->colind[i]) return -1;
+    int dense = sp[2] == 1; /* CasADi's compact form of a dense pattern */
+    for (ci j = 0; j <= nc; j++) f->colind[i][j] = dense ? j * nr : sp[2 + j];
+    ci nnz = f->colind[i][nc];
+    f->nnz[i] = nnz;
+    f->row[i] = malloc((nnz > 0 ? nnz : 1) * sizeof(ci));
+    f->val[i] = calloc(nnz > 0 ? nnz : 1, sizeof(double));
+    if (!f->row[i] || !f->val[i]) return -1;
+    for (ci k = 0; k < nnz; k++) f->row[i][k] = dense ? k % nr : sp[2 + nc + 1 + k];
+    f->res[i] = f->val[i];
+  }
+  return 0;
+}
+
+static int fun_call(ab_fun *f) { return f->fn(f->arg, f->res, f->iw, f->w, 0); }
+
+static int all_finite(const double *v, ci n) {
+  for (ci i = 0; i < n; i++)
+    if (!isfinite(v[i])) return 0;
+  return 1;
+}
+
+typedef struct {
+  ci n;               /* states (CVODES: 2N; IDAS: 2N) */
+  ci nq;              /* N */
+  const double *p;
+  ab_fun f, jac;      /* CVODES: rhs, rhs_jacobian */
+  ab_fun res, rjac, mass; /* IDAS: dynamic_residual, residual_jacobian, mass_matrix */
+  ci *dst_q, *dst_qd, *dst_m, *dst_cj; /* IDAS: positions in the CSC Newton matrix */
+  ci nnz, *colptr, *rowval;
+  char *msg;
+  int msg_len;
+} ab_data;
+
+static void on_error(int code, const char *module, const char *function, char *text, void *user) {
+  ab_data *d = user;
+  (void)code;
+  if (d->msg && d->msg_len > 0) snprintf(d->msg, d->msg_len, "%s %s: %s", module, function, text);
+}
+
+/* ---- CVODES ------------------------------------------------------------------------------ */
+
+static int cv_rhs(realtype t, N_Vector y, N_Vector ydot, void *user) {
+  ab_data *d = user;
+  (void)t;
+  d->f.arg[0] = N_VGetArrayPointer(y);
+  d->f.arg[1] = d->p;
+  d->f.res[0] = N_VGetArrayPointer(ydot);
+  if (fun_call(&d->f)) return -1;
+  return all_finite(N_VGetArrayPointer(ydot), d->n) ? 0 : 1; /* recoverable: CVODES retries smaller */
+}
+
+static int cv_jac(realtype t, N_Vector y, N_Vector fy, SUNMatrix J, void *user, N_Vector t1, N_Vector t2,
+                  N_Vector t3) {
+  ab_data *d = user;
+  (void)t; (void)fy; (void)t1; (void)t2; (void)t3;
+  d->jac.arg[0] = N_VGetArrayPointer(y);
+  d->jac.arg[1] = d->p;
+  if (fun_call(&d->jac)) return -1;
+  double *a = SUNDenseMatrix_Data(J);
+  ci n = d->n;
+  memset(a, 0, (size_t)(n * n) * sizeof(double));
+  for (ci j = 0; j < n; j++)
+    for (ci k = d->jac.colind[0][j]; k < d->jac.colind[0][j + 1]; k++) a[d->jac.row[0][k] + j * n] = d->jac.val[0][k];
+  return all_finite(d->jac.val[0], d->jac.nnz[0]) ? 0 : 1;
+}
+
+/* S_i' = (df/dx) S_i, df/dx at y (one Jacobian per call, sparse products) */
+static int cv_sens(int ns, realtype t, N_Vector y, N_Vector ydot, N_Vector *yS, N_Vector *ySdot, void *user,
+                   N_Vector t1, N_Vector t2) {
+  ab_data *d = user;
+  (void)t; (void)ydot; (void)t1; (void)t2;
+  d->jac.arg[0] = N_VGetArrayPointer(y);
+  d->jac.arg[1] = d->p;
+  if (fun_call(&d->jac)) return -1;
+  const ci *cp = d->jac.colind[0], *rv = d->jac.row[0];
+  const double *v = d->jac.val[0];
+  for (int i = 0; i < ns; i++) {
+    const double *s = N_VGetArrayPointer(yS[i]);
+    double *o = N_VGetArrayPointer(ySdot[i]);
+    memset(o, 0, (size_t)d->n * sizeof(double));
+    for (ci j = 0; j < d->n; j++) {
+      double sj = s[j];
+      if (sj == 0.0) continue;
+      for (ci k = cp[j]; k < cp[j + 1]; k++) o[rv[k]] += v[k] * sj;
+    }
+  }
+  return 0;
+}
+
+/* stats: [t reached, steps, f evaluations, Jacobians, linear setups, error-test failures,
+ *         nonlinear iterations, nonlinear convergence failures, sensitivity f evaluations] */
+int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *jac, void *jac_work, void *jac_sp,
+              double t0, int n_grid, const double *grid, const double *x0, double rtol, const double *atol,
+              int max_order, long max_steps, double max_step, int n_sens, int sens_in_error_test, const double *s0,
+              double *x_out, double *s_out, double *stats, char *msg, int msg_len) {
+  ab_data d;
+  memset(&d, 0, sizeof d);
+  d.n = n;
+  d.p = p;
+  d.msg = msg;
+  d.msg_len = msg_len;
+  if (msg_len > 0) msg[0] = '\0';
+  stats[0] = t0;
+  int flag = -1000;
+  SUNContext ctx = NULL;
+  N_Vector y = NULL, tol = NULL, *yS = NULL, *tolS = NULL;
+  SUNMatrix A = NULL;
+  SUNLinearSolver LS = NULL;
+  void *mem = NULL;
+  if (n <= 0 || n_grid < 1 || fun_init(&d.f, f, f_work, f_sp, 1) || fun_init(&d.jac, jac, jac_work, jac_sp, 1) ||
+      d.jac.nrow[0] != n || d.jac.ncol[0] != n) {
+    if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
+    goto done;
+  }
+  if ((flag = SUNContext_Create(NULL, &ctx))) goto done;
+  flag = -1000;
+  y = N_VNew_Serial(n, ctx);
+  tol = N_VNew_Serial(n, ctx);
+  A = SUNDenseMatrix(n, n, ctx);
+  if (!y || !tol || !A) goto done;
+  memcpy(N_VGetArrayPointer(y), x0, (size_t)n * sizeof(double));
+  memcpy(N_VGetArrayPointer(tol), atol, (size_t)n * sizeof(double));
+  LS = SUNLinSol_Dense(y, A, ctx);
+  mem = CVodeCreate(CV_BDF, ctx);
+  if (!LS || !mem) goto done;
+  if ((flag = CVodeSetErrHandlerFn(mem, on_error, &d)) || (flag = CVodeInit(mem, cv_rhs, t0, y)) ||
+      (flag = CVodeSetUserData(mem, &d)) || (flag = CVodeSVtolerances(mem, rtol, tol)) ||
+      (flag = CVodeSetLinearSolver(mem, LS, A)) || (flag = CVodeSetJacFn(mem, cv_jac)) ||
+      (flag = CVodeSetMaxOrd(mem, max_order)) || (flag = CVodeSetMaxNumSteps(mem, max_steps)) ||
+      (max_step > 0 && (flag = CVodeSetMaxStep(mem, max_step))))
+    goto done;
+  if (n_sens > 0) {
+    yS = N_VCloneVectorArray(n_sens, y);
+    tolS = N_VCloneVectorArray(n_sens, y);
+    if (!yS || !tolS) { flag = -1000; goto done; }
+    for (int i = 0; i < n_sens; i++) {
+      memcpy(N_VGetArrayPointer(yS[i]), s0 + (size_t)i * n, (size_t)n * sizeof(double));
+      memcpy(N_VGetArrayPointer(tolS[i]), atol, (size_t)n * sizeof(double));
+    }
+    if ((flag = CVodeSensInit(mem, n_sens, CV_STAGGERED, cv_sens, yS)) ||
+        (flag = CVodeSensSVtolerances(mem, rtol, tolS)) || (flag = CVodeSetSensErrCon(mem, sens_in_error_test ? SUNTRUE : SUNFALSE)))
+      goto done;
+  }
+  for (int k = 0; k < n_grid; k++) {
+    realtype t;
+    flag = CVode(mem, grid[k], y, &t, CV_NORMAL);
+    stats[0] = t;
+    if (flag < 0) goto done;
+    memcpy(x_out + (size_t)k * n, N_VGetArrayPointer(y), (size_t)n * sizeof(double));
+  }
+  if (n_sens > 0) {
+    realtype t;
+    if ((flag = CVodeGetSens(mem, &t, yS))) goto done;
+    for (int i = 0; i < n_sens; i++) memcpy(s_out + (size_t)i * n, N_VGetArrayPointer(yS[i]), (size_t)n * sizeof(double));
+  }
+  flag = 0;
+done:
+  if (mem) {
+    long v[8] = {0};
+    CVodeGetNumSteps(mem, &v[0]);
+    CVodeGetNumRhsEvals(mem, &v[1]);
+    CVodeGetNumJacEvals(mem, &v[2]);
+    CVodeGetNumLinSolvSetups(mem, &v[3]);
+    CVodeGetNumErrTestFails(mem, &v[4]);
+    CVodeGetNumNonlinSolvIters(mem, &v[5]);
+    CVodeGetNumNonlinSolvConvFails(mem, &v[6]);
+    if (n_sens > 0) CVodeGetSensNumRhsEvals(mem, &v[7]);
+    for (int i = 0; i < 8; i++) stats[1 + i] = (double)v[i];
+    CVodeFree(&mem);
+  }
+  if (yS) N_VDestroyVectorArray(yS, n_sens);
+  if (tolS) N_VDestroyVectorArray(tolS, n_sens);
+  if (LS) SUNLinSolFree(LS);
+  if (A) SUNMatDestroy(A);
+  if (y) N_VDestroy(y);
+  if (tol) N_VDestroy(tol);
+  if (ctx) SUNContext_Free(&ctx);
+  fun_free(&d.f);
+  fun_free(&d.jac);
+  return flag;
+}
+
+/* ---- IDAS --------------------------------------------------------------------------------- */
+
+static int ida_res(realtype t, N_Vector yy, N_Vector yp, N_Vector rr, void *user) {
+  ab_data *d = user;
+  (void)t;
+  ci nq = d->nq;
+  double *y = N_VGetArrayPointer(yy), *v = N_VGetArrayPointer(yp), *r = N_VGetArrayPointer(rr);
+  for (ci i = 0; i < nq; i++) r[i] = v[i] - y[nq + i];
+  d->res.arg[0] = y;
+  d->res.arg[1] = y + nq;
+  d->res.arg[2] = v + nq;
+  d->res.arg[3] = d->p;
+  d->res.res[0] = r + nq;
+  if (fun_call(&d->res)) return -1;
+  return all_finite(r + nq, nq) ? 0 : 1;
+}
+
+/* The Newton matrix's pattern: column j < N holds row j (cj) and N + dE/dq's column; column N + j
+ * holds row j (-1) and N + the union of dE/dq_d's and M's columns.  dst_* give each source entry's
+ * slot in the CSC values. */
+static int cmp_ci(const void *a, const void *b) {
+  ci x = *(const ci *)a, y = *(const ci *)b;
+  return (x > y) - (x < y);
+}
+
+static ci slot(const ci *rows, ci lo, ci hi, ci r) { /* binary search of r in rows[lo:hi] */
+  while (lo < hi) {
+    ci mid = (lo + hi) / 2;
+    if (rows[mid] < r) lo = mid + 1; else hi = mid;
+  }
+  return lo;
+}
+
+static int ida_pattern(ab_data *d) {
+  ci nq = d->nq, n = 2 * nq;
+  ab_fun *R = &d->rjac, *M = &d->mass;
+  ci cap = n + R->nnz[0] + R->nnz[1] + M->nnz[0];
+  d->colptr = calloc(n + 1, sizeof(ci));
+  d->rowval = malloc(cap * sizeof(ci));
+  d->dst_q = malloc((R->nnz[0] + 1) * sizeof(ci));
+  d->dst_qd = malloc((R->nnz[1] + 1) * sizeof(ci));
+  d->dst_m = malloc((M->nnz[0] + 1) * sizeof(ci));
+  d->dst_cj = malloc(n * sizeof(ci));
+  if (!d->colptr || !d->rowval || !d->dst_q || !d->dst_qd || !d->dst_m || !d->dst_cj) return -1;
+  ci k = 0;
+  for (ci j = 0; j < n; j++) {
+    ci jj = j < nq ? j : j - nq, start = k;
+    d->colptr[j] = k;
+    d->rowval[k++] = jj;
+    if (j < nq) {
+      for (ci s = R->colind[0][jj]; s < R->colind[0][jj + 1]; s++) d->rowval[k++] = nq + R->row[0][s];
+    } else {
+      for (ci s = R->colind[1][jj]; s < R->colind[1][jj + 1]; s++) d->rowval[k++] = nq + R->row[1][s];
+      for (ci s = M->colind[0][jj]; s < M->colind[0][jj + 1]; s++) d->rowval[k++] = nq + M->row[0][s];
+    }
+    qsort(d->rowval + start, (size_t)(k - start), sizeof(ci), cmp_ci);
+    ci u = start; /* unique */
+    for (ci a = start; a < k; a++)
+      if (a == start || d->rowval[a] != d->rowval[u - 1]) d->rowval[u++] = d->rowval[a];
+    k = u;
+    d->dst_cj[j] = slot(d->rowval, start, k, jj);
+    if (j < nq) {
+      for (ci s = R->colind[0][jj]; s < R->colind[0][jj + 1]; s++) d->dst_q[s] = slot(d->rowval, start, k, nq + R->row[0][s]);
+    } else {
+      for (ci s = R->colind[1][jj]; s < R->colind[1][jj + 1]; s++) d->dst_qd[s] = slot(d->rowval, start, k, nq + R->row[1][s]);
+      for (ci s = M->colind[0][jj]; s < M->colind[0][jj + 1]; s++) d->dst_m[s] = slot(d->rowval, start, k, nq + M->row[0][s]);
+    }
+  }
+  d->colptr[n] = k;
+  d->nnz = k;
+  return 0;
+}
+
+static int ida_jac(realtype t, realtype cj, N_Vector yy, N_Vector yp, N_Vector rr, SUNMatrix J, void *user,
+                   N_Vector t1, N_Vector t2, N_Vector t3) {
+  ab_data *d = user;
+  (void)t; (void)rr; (void)t1; (void)t2; (void)t3;
+  ci nq = d->nq, n = 2 * nq;
+  double *y = N_VGetArrayPointer(yy), *v = N_VGetArrayPointer(yp);
+  d->rjac.arg[0] = y;
+  d->rjac.arg[1] = y + nq;
+  d->rjac.arg[2] = v + nq;
+  d->rjac.arg[3] = d->p;
+  d->mass.arg[0] = y;
+  d->mass.arg[1] = d->p;
+  if (fun_call(&d->rjac) || fun_call(&d->mass)) return -1;
+  sunindextype *cp = SUNSparseMatrix_IndexPointers(J), *rv = SUNSparseMatrix_IndexValues(J);
+  double *a = SUNSparseMatrix_Data(J);
+  for (ci j = 0; j <= n; j++) cp[j] = (sunindextype)d->colptr[j];
+  for (ci k = 0; k < d->nnz; k++) { rv[k] = (sunindextype)d->rowval[k]; a[k] = 0.0; }
+  for (ci j = 0; j < n; j++) a[d->dst_cj[j]] = j < nq ? cj : -1.0;
+  for (ci s = 0; s < d->rjac.nnz[0]; s++) a[d->dst_q[s]] += d->rjac.val[0][s];
+  for (ci s = 0; s < d->rjac.nnz[1]; s++) a[d->dst_qd[s]] += d->rjac.val[1][s];
+  for (ci s = 0; s < d->mass.nnz[0]; s++) a[d->dst_m[s]] += cj * d->mass.val[0][s];
+  return all_finite(a, d->nnz) ? 0 : 1;
+}
+
+/* stats: as ab_cvodes (f evaluations are residual evaluations; the last entry 0) */
+int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, void *rjac, void *rjac_work,
+            void *rjac_sp, void *mass, void *mass_work, void *mass_sp, double t0, int n_grid, const double *grid,
+            const double *y0, const double *yp0, double rtol, const double *atol, int max_order, long max_steps,
+            double max_step, double *y_out, double *stats, char *msg, int msg_len) {
+  ab_data d;
+  memset(&d, 0, sizeof d);
+  d.nq = nq;
+  d.n = 2 * (ci)nq;
+  d.p = p;
+  d.msg = msg;
+  d.msg_len = msg_len;
+  if (msg_len > 0) msg[0] = '\0';
+  stats[0] = t0;
+  ci n = d.n;
+  int flag = -1000;
+  SUNContext ctx = NULL;
+  N_Vector y = NULL, yp = NULL, tol = NULL;
+  SUNMatrix A = NULL;
+  SUNLinearSolver LS = NULL;
+  void *mem = NULL;
+  if (nq <= 0 || n_grid < 1 || fun_init(&d.res, res, res_work, res_sp, 1) ||
+      fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) || fun_init(&d.mass, mass, mass_work, mass_sp, 1) ||
+      d.rjac.nrow[0] != nq || d.rjac.ncol[1] != nq || d.mass.nrow[0] != nq || ida_pattern(&d)) {
+    if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
+    goto done;
+  }
+  if ((flag = SUNContext_Create(NULL, &ctx))) goto done;
+  flag = -1000;
+  y = N_VNew_Serial(n, ctx);
+  yp = N_VNew_Serial(n, ctx);
+  tol = N_VNew_Serial(n, ctx);
+  A = SUNSparseMatrix(n, n, d.nnz, CSC_MAT, ctx);
+  if (!y || !yp || !tol || !A) goto done;
+  memcpy(N_VGetArrayPointer(y), y0, (size_t)n * sizeof(double));
+  memcpy(N_VGetArrayPointer(yp), yp0, (size_t)n * sizeof(double));
+  memcpy(N_VGetArrayPointer(tol), atol, (size_t)n * sizeof(double));
+  LS = SUNLinSol_KLU(y, A, ctx);
+  mem = IDACreate(ctx);
+  if (!LS || !mem) goto done;
+  if ((flag = IDASetErrHandlerFn(mem, on_error, &d)) || (flag = IDAInit(mem, ida_res, t0, y, yp)) ||
+      (flag = IDASetUserData(mem, &d)) || (flag = IDASVtolerances(mem, rtol, tol)) ||
+      (flag = IDASetLinearSolver(mem, LS, A)) || (flag = IDASetJacFn(mem, ida_jac)) ||
+      (flag = IDASetMaxOrd(mem, max_order)) || (flag = IDASetMaxNumSteps(mem, max_steps)) ||
+      (max_step > 0 && (flag = IDASetMaxStep(mem, max_step))))
+    goto done;
+  for (int k = 0; k < n_grid; k++) {
+    realtype t;
+    flag = IDASolve(mem, grid[k], &t, y, yp, IDA_NORMAL);
+    stats[0] = t;
+    if (flag < 0) goto done;
+    memcpy(y_out + (size_t)k * n, N_VGetArrayPointer(y), (size_t)n * sizeof(double));
+  }
+  flag = 0;
+done:
+  if (mem) {
+    long v[8] = {0};
+    IDAGetNumSteps(mem, &v[0]);
+    IDAGetNumResEvals(mem, &v[1]);
+    IDAGetNumJacEvals(mem, &v[2]);
+    IDAGetNumLinSolvSetups(mem, &v[3]);
+    IDAGetNumErrTestFails(mem, &v[4]);
+    IDAGetNumNonlinSolvIters(mem, &v[5]);
+    IDAGetNumNonlinSolvConvFails(mem, &v[6]);
+    for (int i = 0; i < 8; i++) stats[1 + i] = (double)v[i];
+    IDAFree(&mem);
+  }
+  if (LS) SUNLinSolFree(LS);
+  if (A) SUNMatDestroy(A);
+  if (y) N_VDestroy(y);
+  if (yp) N_VDestroy(yp);
+  if (tol) N_VDestroy(tol);
+  if (ctx) SUNContext_Free(&ctx);
+  free(d.colptr); free(d.rowval); free(d.dst_q); free(d.dst_qd); free(d.dst_m); free(d.dst_cj);
+  fun_free(&d.res);
+  fun_free(&d.rjac);
+  fun_free(&d.mass);
+  return flag;
+}
+
+/* The Newton matrix ida_jac assembles at (y, y', cj), scattered densely (column-major, 2N x 2N) into
+ * dense_out: for tests of the pattern and its values against the dense blocks. */
+int ab_idas_matrix(int nq, const double *p, void *rjac, void *rjac_work, void *rjac_sp, void *mass, void *mass_work,
+                   void *mass_sp, const double *y0, const double *yp0, double cj, double *dense_out) {
+  ab_data d;
+  memset(&d, 0, sizeof d);
+  d.nq = nq;
+  d.n = 2 * (ci)nq;
+  d.p = p;
+  int flag = -1000;
+  SUNContext ctx = NULL;
+  SUNMatrix A = NULL;
+  N_Vector y = NULL, yp = NULL;
+  if (nq <= 0 || fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) || fun_init(&d.mass, mass, mass_work, mass_sp, 1) ||
+      ida_pattern(&d) || SUNContext_Create(NULL, &ctx))
+    goto done;
+  A = SUNSparseMatrix(d.n, d.n, d.nnz, CSC_MAT, ctx);
+  y = N_VNew_Serial(d.n, ctx);
+  yp = N_VNew_Serial(d.n, ctx);
+  if (!A || !y || !yp) goto done;
+  memcpy(N_VGetArrayPointer(y), y0, (size_t)d.n * sizeof(double));
+  memcpy(N_VGetArrayPointer(yp), yp0, (size_t)d.n * sizeof(double));
+  if ((flag = ida_jac(0.0, cj, y, yp, NULL, A, &d, NULL, NULL, NULL))) goto done;
+  memset(dense_out, 0, (size_t)(d.n * d.n) * sizeof(double));
+  sunindextype *cp = SUNSparseMatrix_IndexPointers(A), *rv = SUNSparseMatrix_IndexValues(A);
+  double *a = SUNSparseMatrix_Data(A);
+  for (ci j = 0; j < d.n; j++)
+    for (sunindextype k = cp[j]; k < cp[j + 1]; k++) {
+      if (k > cp[j] && rv[k] <= rv[k - 1]) { flag = -1001; goto done; } /* rows strictly increasing */
+      dense_out[rv[k] + j * d.n] = a[k];
+    }
+  flag = 0;
+done:
+  if (A) SUNMatDestroy(A);
+  if (y) N_VDestroy(y);
+  if (yp) N_VDestroy(yp);
+  if (ctx) SUNContext_Free(&ctx);
+  free(d.colptr); free(d.rowval); free(d.dst_q); free(d.dst_qd); free(d.dst_m); free(d.dst_cj);
+  fun_free(&d.rjac);
+  fun_free(&d.mass);
+  return flag;
+}
+
+/* ---- outputs on the grid ------------------------------------------------------------------- */
+
+/* Each output of fn(x, p) at each of the n_points states xs (row-major, n each), densely, output
+ * after output: out holds n_points x (nrow x ncol) values of output 0, then of output 1, ... */
+int ab_outputs(int n, int n_points, const double *xs, const double *p, void *fn, void *work, void *sp, int n_out,
+               double *out) {
+  ab_fun f;
+  if (n_out < 1 || n_out > 3 || fun_init(&f, fn, work, sp, n_out)) { fun_free(&f); return -1000; }
+  int flag = 0;
+  double *o = out;
+  ci offset[3] = {0};
+  for (int i = 1; i < n_out; i++) offset[i] = offset[i - 1] + (ci)n_points * f.nrow[i - 1] * f.ncol[i - 1];
+  f.arg[1] = p;
+  for (int k = 0; k < n_points && !flag; k++) {
+    f.arg[0] = xs + (size_t)k * n;
+    if (fun_call(&f)) { flag = -1; break; }
+    for (int i = 0; i < n_out; i++) {
+      ci nr = f.nrow[i], size = nr * f.ncol[i];
+      double *dst = o + offset[i] + (ci)k * size;
+      memset(dst, 0, (size_t)size * sizeof(double));
+      for (ci j = 0; j < f.ncol[i]; j++)
+        for (ci s = f.colind[i][j]; s < f.colind[i][j + 1]; s++) dst[f.row[i][s] + j * nr] = f.val[i][s];
+    }
+  }
+  fun_free(&f);
+  return flag;
+}
+
+/* The SUNDIALS version this driver was compiled against (checked against the loaded library). */
+const char *ab_sundials_version(void) { return SUNDIALS_VERSION; }

@@ -1,0 +1,163 @@
+"""SUNDIALS called from C on the compiled model (runtime/engine/direct.py) against LSODA, the CasADi
+path and the compiled blocks; and its refusals.
+
+Without SUNDIALS's headers the module is skipped, except in CI (``CI`` set), where `.ci/run`
+installs them and a missing driver must fail.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from autobal.runtime.engine import analysis, direct, dynamics as dyn, simulate as sim, sundials
+from autobal.runtime.engine.config import defaults
+from autobal.runtime.engine.errors import IntegrationError, SettingError
+
+RPM = 15000.0
+
+pytestmark = pytest.mark.skipif(not os.environ.get("CI") and not direct.available(),
+                                reason="SUNDIALS headers and libraries not installed (Debian: libsundials-dev)")
+
+
+@pytest.fixture(scope="module")
+def transient():
+    """Blade 3 lost at t = 0 at 15000 rpm, with the balls, 0.02 s at rtol 1e-10."""
+    cfg = defaults()
+    x0, _ = sim.initial_state(cfg, RPM)
+    runs = {integ: sim.run(cfg, RPM, x0, 0.02, [sim.Event(0.0, 3)], rtol=1e-10, integrator=integ)
+            for integ in ("lsoda", "cvodes", "cvodes-direct", "idas-direct")}
+    return cfg, runs
+
+
+@pytest.mark.parametrize("integrator", ["cvodes-direct", "idas-direct"])
+def test_direct_integrators_agree_with_lsoda_on_a_blade_loss_transient(transient, integrator):
+    _, runs = transient
+    a, b = runs["lsoda"][-1], runs[integrator][-1]
+    assert a.coordinates == b.coordinates and np.array_equal(a.t, b.t)
+    assert a.bearing_load.max() > 100.0  # the loss really shook the rotor
+    scale = sim.state_scale(a.coordinates)
+    # bounds: about 10 x what they agree to (measured: state 2.8e-6 / 2.0e-6 of its scale, largest load
+    # 8.5e-8 / 6.1e-8, CVODES / IDAS; LSODA and CasADi's CVODES agree to the same 2.8e-6)
+    err = np.max(np.abs(a.x - b.x) / scale)
+    load = np.max(np.abs(a.bearing_load - b.bearing_load)) / a.bearing_load.max()
+    assert err < 3e-5 and load < 1e-6, (err, load)
+    assert b.n_rhs > 0 and b.n_jac > 0 and b.n_steps > 0
+
+
+def test_direct_cvodes_takes_the_steps_of_casadis_cvodes(transient):
+    """The same method (BDF-3, Newton on the compiled Jacobian, the same tolerances) in two bindings
+    (CasADi's bundled SUNDIALS on the scaled state, the system's on x): measured 8.6e-9 of the scale."""
+    _, runs = transient
+    a, b = runs["cvodes"][-1], runs["cvodes-direct"][-1]
+    assert np.max(np.abs(a.x - b.x) / sim.state_scale(a.coordinates)) < 1e-7
+
+
+def test_sparse_and_dense_newton_solves_agree(transient):
+    """IDAS with KLU on the residual form (sparse) against CVODES with dense LU on the explicit form
+    (measured: 7.7e-7 of the state scale, 2.5e-8 of the largest tip deflection)."""
+    _, runs = transient
+    a, b = runs["idas-direct"][-1], runs["cvodes-direct"][-1]
+    assert np.max(np.abs(a.x - b.x) / sim.state_scale(a.coordinates)) < 1e-5
+    assert np.max(np.abs(a.tips - b.tips)) < 3e-7 * np.abs(a.tips).max()
+
+
+def _state(cfg, rpm=RPM, seed=0):
+    model = analysis.model_of(cfg.structure)
+    p = cfg.parameters(rpm, model.structure.present)
+    x0, _ = sim.initial_state(cfg, rpm)
+    rng = np.random.default_rng(seed)
+    return model, p, x0 + 1e-3 * rng.standard_normal(model.n_state) * sim.state_scale(model.coordinates)
+
+
+def test_idas_newton_matrix_is_the_sparse_assembly_of_the_compiled_blocks():
+    cfg = defaults().replace(blades__missing=[3])
+    model, p, x = _state(cfg)
+    n = model.n_dof
+    xd = model.rhs(x, p) + 0.1 * np.random.default_rng(1).standard_normal(2 * n)  # y' off the solution too
+    cj = 1234.5
+    got = direct.idas_newton_matrix(model, p, x, xd, cj)
+    dq, dqd = model.residual_jacobian(x[:n], x[n:], xd[n:], p)
+    M = model.mass_matrix(x[:n], p)
+    want = np.block([[cj * np.eye(n), -np.eye(n)], [dq, dqd + cj * M]])
+    assert np.array_equal(got != 0, want != 0)  # the pattern: no entry dropped, none invented
+    assert np.allclose(got, want, rtol=1e-14, atol=0)
+    # and the residual it belongs to: finite differences of F(y, y') = [q' - q_d; E(q, q_d, q_d')]
+    def F(y, yp):
+        return np.concatenate([yp[:n] - y[n:], model.dynamic_residual(y[:n], y[n:], yp[n:], p)])
+    h = 1e-7 * sim.state_scale(model.coordinates)
+    fd = np.column_stack([(F(x + e, xd + cj * e) - F(x - e, xd - cj * e)) / 2 for e in np.diag(h)]) / h
+    assert np.max(np.abs(fd - got)) < 1e-5 * np.max(np.abs(got))
+
+
+def test_outputs_on_grid_equal_the_per_point_outputs_and_casadis(transient):
+    cfg, runs = transient
+    ph = runs["idas-direct"][-1]
+    model = analysis.model_of(cfg.structure.without(3))
+    p = cfg.parameters(RPM, model.structure.present)
+    load, tips = direct.outputs_on_grid(model, p, ph.x[::20])
+    ref = [model.outputs(x, p) for x in ph.x[::20]]
+    assert load.shape == (len(ref), 1) and tips.shape == (len(ref), 7)
+    assert np.array_equal(load[:, 0], [r[0][0] for r in ref]) and np.array_equal(tips, [r[1] for r in ref])
+    l2, t2 = sundials.outputs_on_grid(model, p, ph.x[::20])
+    assert np.allclose(load, l2, rtol=1e-14, atol=0) and np.allclose(tips, t2, rtol=1e-13, atol=1e-18)
+
+
+def test_sensitivities_give_the_state_transition_matrix():
+    """CVODES's forward sensitivities against LSODA's augmented variational system and against
+    central differences of the direct flow."""
+    cfg = defaults().replace(blades__missing=[3])
+    model, p, x0 = _state(cfg, 7500.0)
+    sc = sim.state_scale(model.coordinates)
+    vf = dyn.VectorField(lambda x: model.rhs(x, p), lambda x: model.rhs_jacobian(x, p), model.n_state, (),
+                         sc, compiled=(model, p))
+    t = np.array([0.0, 0.004])
+    xa, Va = dyn.flow(vf, x0, t, np.diag(sc), rtol=1e-10, method="lsoda")
+    xb, Vb = dyn.flow(vf, x0, t, np.diag(sc), rtol=1e-10, method="direct")
+    Ma, Mb = (V / sc[None, :] * sc[None, :] / sc[:, None] for V in (Va, Vb))  # D^-1 Phi D
+    assert np.max(np.abs(xa[-1] - xb[-1]) / sc) < 1e-7
+    assert np.max(np.abs(Ma - Mb)) < 1e-5 * np.max(np.abs(Ma))
+    # x itself does not depend on whether tangents ride along (they stay out of the error test)
+    xc = dyn.flow(vf, x0, t, rtol=1e-10, method="direct")[0]
+    assert np.array_equal(xb[-1], xc[-1])
+    j = int(np.argmax(np.abs(Mb).sum(axis=0)))  # the most amplified direction
+    e = 1e-6 * sc[j] * np.eye(model.n_state)[j]
+    fd = (dyn.flow(vf, x0 + e, t, rtol=1e-12, method="direct")[0][-1]
+          - dyn.flow(vf, x0 - e, t, rtol=1e-12, method="direct")[0][-1]) / (2e-6 * sc[j])
+    assert np.max(np.abs(fd - Vb[:, j] / sc[j])) < 1e-4 * np.max(np.abs(fd))
+
+
+def test_a_failed_phase_raises_with_the_time_reached():
+    cfg = defaults().replace(blades__missing=[3])
+    model, p, x0 = _state(cfg)
+    with pytest.raises(IntegrationError, match="CVODES failed near t") as e:
+        direct.integrate_phase(model, p, x0, 0.0, 0.01, 1e-3, 1e-8, options={"max_steps": 5})
+    assert 0.0 < e.value.t_reached < 0.01
+    with pytest.raises(IntegrationError, match="IDAS failed near t"):
+        direct.integrate_phase_idas(model, p, x0, 0.0, 0.01, 1e-3, 1e-8, options={"max_steps": 5})
+    with pytest.raises(ValueError, match="unknown direct-integrator options"):
+        direct.integrate_phase(model, p, x0, 0.0, 0.01, 1e-3, 1e-8, options={"order": 5})
+
+
+def test_without_sundials_the_driver_says_what_to_install(monkeypatch, tmp_path):
+    monkeypatch.setenv("AUTOBAL_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(direct, "DRIVER_LIBS", ("-lsundials_cvodes_not_here",))
+    monkeypatch.setattr(direct, "_LOADED", {})
+    with pytest.raises(SettingError, match="libsundials-dev") as e:
+        direct.driver()
+    assert "\n" not in str(e.value)
+    assert not direct.available()
+
+
+def test_cli_direct_integrator_without_a_compiled_library_is_one_line_exit_2(tmp_path):
+    env = dict(os.environ, AUTOBAL_CC="/nonexistent/cc", AUTOBAL_CACHE_DIR=str(tmp_path / "c"))
+    out = subprocess.run([sys.executable, "-m", "autobal.runtime.cli.main", "simulate", "--rpm", "15000",
+                          "--t-end", "0.001", "--integrator", "idas-direct"], capture_output=True, text=True, env=env)
+    assert out.returncode == 2, out.stderr
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip() and "warning" not in ln.lower()]
+    assert len(lines) == 1 and "direct" in lines[0] and "Traceback" not in out.stderr
+    assert out.stdout == ""
