@@ -124,11 +124,30 @@ def test_sensitivities_give_the_state_transition_matrix():
     # x itself does not depend on whether tangents ride along (they stay out of the error test)
     xc = dyn.flow(vf, x0, t, rtol=1e-10, method="direct")[0]
     assert np.array_equal(xb[-1], xc[-1])
+    # in the error test they change the steps (so x, within the tolerance) and agree as well
+    xd, Vd, _ = direct.cvodes(model, p, x0, t[1:], 0.0, 1e-10, 1e-10 * sc, dyn.FLOW_OPTIONS, np.diag(sc),
+                              tangents_in_error_test=True)
+    assert not np.array_equal(xd[-1], xb[-1]) and np.max(np.abs(xd[-1] - xb[-1]) / sc) < 1e-7
+    assert np.max(np.abs(Vd - Vb)) < 1e-5 * np.max(np.abs(Vb))
     j = int(np.argmax(np.abs(Mb).sum(axis=0)))  # the most amplified direction
     e = 1e-6 * sc[j] * np.eye(model.n_state)[j]
     fd = (dyn.flow(vf, x0 + e, t, rtol=1e-12, method="direct")[0][-1]
           - dyn.flow(vf, x0 - e, t, rtol=1e-12, method="direct")[0][-1]) / (2e-6 * sc[j])
     assert np.max(np.abs(fd - Vb[:, j] / sc[j])) < 1e-4 * np.max(np.abs(fd))
+
+
+def test_adams_with_fixed_point_iteration_agrees_with_lsoda():
+    cfg = defaults().replace(blades__missing=[3])
+    model, p, x0 = _state(cfg)
+    dt = sim.grid_step(RPM, 40)
+    ta, xa, *_ = sim.integrate_phase(model, p, x0, 0.0, 0.004, dt, 1e-10)
+    tb, xb, n_rhs, n_jac, st = direct.integrate_phase(model, p, x0, 0.0, 0.004, dt, 1e-10,
+                                                      options={"method": "adams", "max_order": 12})
+    assert np.array_equal(ta, tb) and n_jac == 0 and n_rhs > 0  # no Jacobian: fixed-point iteration
+    # measured 3.8e-9 of the state scale
+    assert np.max(np.abs(xa - xb) / sim.state_scale(model.coordinates)) < 4e-8
+    with pytest.raises(ValueError, match="method"):
+        direct.integrate_phase(model, p, x0, 0.0, 0.004, dt, 1e-10, options={"method": "rk4"})
 
 
 def test_a_failed_phase_raises_with_the_time_reached():

@@ -35,7 +35,9 @@ from .tolerances import state_scale
 
 #: Settings of both integrators.  BDF capped at order 3 as in ``sundials.DEFAULT_OPTIONS`` (the
 #: blades' lightly damped modes sit near the imaginary axis, outside BDF-4/5's stability wedges).
-DEFAULT_OPTIONS = {"max_order": 3, "max_steps": 10_000_000, "max_step": 0.0}
+#: "method": "adams" (CVODES only) is Adams-Moulton with fixed-point iteration, no Jacobian: on the
+#: Table 3 run it took 2x BDF-3's steps (111173 against 64632) and more time (measured 2026-12-15).
+DEFAULT_OPTIONS = {"method": "bdf", "max_order": 3, "max_steps": 10_000_000, "max_step": 0.0}
 
 _D, _P = ctypes.c_double, ctypes.POINTER(ctypes.c_double)
 _V = ctypes.c_void_p
@@ -71,7 +73,7 @@ def driver() -> ctypes.CDLL:
                            "fix: autobal cache clean") from None
     lib.ab_cvodes.restype = ctypes.c_int
     lib.ab_cvodes.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _D, _P,
-                              ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, ctypes.c_int, _P, _P, _P, _P, ctypes.c_char_p,
+                              ctypes.c_int, ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, ctypes.c_int, _P, _P, _P, _P, ctypes.c_char_p,
                               ctypes.c_int]
     lib.ab_idas.restype = ctypes.c_int
     lib.ab_idas.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _P, _D,
@@ -116,6 +118,8 @@ def _options(options) -> dict:
     unknown = set(opts) - set(DEFAULT_OPTIONS)
     if unknown:
         raise ValueError(f"unknown direct-integrator options {sorted(unknown)}; known: {sorted(DEFAULT_OPTIONS)}")
+    if opts["method"] not in ("bdf", "adams"):
+        raise ValueError(f"method must be 'bdf' or 'adams', not {opts['method']!r}")
     return opts
 
 
@@ -137,12 +141,14 @@ def _fail(which: str, flag: int, raw: np.ndarray, msg, t0: float, t1: float):
 def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, tangents=None,
            tangents_in_error_test: bool = False):
     """One call of the driver's CVODES: (x on ``grid`` (len(grid), 2N), S at grid[-1] (2N, k) or
-    None, Stats).  ``tangents`` (2N, k): initial tangent vectors, each in the state's magnitudes.
+    None, Stats).  ``tangents`` (2N, k): initial tangent vectors, each in the state's magnitudes,
+    integrated as forward sensitivities S' = (df/dx) S.
 
     By default the tangents stay out of the error test, so x is bit for bit that of the run
     without them (shooting compares residuals of both kinds of run in its line search: an error
     test on the tangents changes the steps, and so x, by about the tolerance, which at 1e-10 and a
-    multiplier of 19 stalled Newton at a scaled residual of 4e-7)."""
+    multiplier of 19 stalled Newton at a scaled residual of 4e-7).  ``options``: ``DEFAULT_OPTIONS``
+    ("method": "bdf" with Newton on the compiled Jacobian, or "adams" with fixed-point iteration)."""
     lib = driver()
     opts = _options(options)
     n = model.n_state
@@ -160,7 +166,8 @@ def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, 
     msg = ctypes.create_string_buffer(_MSG)
     ti = time.perf_counter()
     flag = lib.ab_cvodes(n, _ptr(p), *_addresses(model, "rhs"), *_addresses(model, "rhs_jacobian"), float(t0),
-                         len(grid), _ptr(grid), _ptr(x0), float(rtol), _ptr(atol), int(opts["max_order"]),
+                         len(grid), _ptr(grid), _ptr(x0), float(rtol), _ptr(atol), int(opts["method"] == "adams"),
+                         int(opts["max_order"]),
                          int(opts["max_steps"]), float(opts["max_step"]), k, int(tangents_in_error_test), _ptr(s0), _ptr(xs), _ptr(s_out), _ptr(raw),
                          msg, _MSG)
     st = _stats(raw, time.perf_counter() - ti)

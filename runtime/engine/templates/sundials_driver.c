@@ -6,7 +6,8 @@
  * method needs; sizes and sparsity patterns are read from them here.  Everything is allocated per
  * call and freed before returning, so calls are reentrant (no globals).
  *
- *   ab_cvodes: x' = f(x, p) with x = [q; q_d] (2N), Newton on the compiled df/dx (dense LU), and
+ *   ab_cvodes: x' = f(x, p) with x = [q; q_d] (2N): BDF with Newton on the compiled df/dx (dense LU),
+ *              or Adams-Moulton with fixed-point iteration (no Jacobian); and
  *              optionally forward sensitivities S' = (df/dx) S (the state-transition matrix), in
  *              the error test or not (not: the steps, so x, are those of the run without them).
  *   ab_idas:   F(y, y') = [q' - q_d; E(q, q_d, q_d')] = 0 with y = [q; q_d]; the Newton matrix
@@ -29,6 +30,7 @@
 #include <sunlinsol/sunlinsol_klu.h>
 #include <sunmatrix/sunmatrix_dense.h>
 #include <sunmatrix/sunmatrix_sparse.h>
+#include <sunnonlinsol/sunnonlinsol_fixedpoint.h>
 
 typedef long long ci; /* casadi_int of the generated code */
 typedef int (*cfun_t)(const double **arg, double **res, ci *iw, double *w, int mem);
@@ -145,7 +147,8 @@ static int cv_jac(realtype t, N_Vector y, N_Vector fy, SUNMatrix J, void *user, 
   return all_finite(d->jac.val[0], d->jac.nnz[0]) ? 0 : 1;
 }
 
-/* S_i' = (df/dx) S_i, df/dx at y (one Jacobian per call, sparse products) */
+/* S_i' = (df/dx) S_i, df/dx at y: one compiled Jacobian per call, products over its nonzeros
+ * (measured faster than a dense scatter and column axpys at 26 DOF) */
 static int cv_sens(int ns, realtype t, N_Vector y, N_Vector ydot, N_Vector *yS, N_Vector *ySdot, void *user,
                    N_Vector t1, N_Vector t2) {
   ab_data *d = user;
@@ -172,7 +175,7 @@ static int cv_sens(int ns, realtype t, N_Vector y, N_Vector ydot, N_Vector *yS, 
  *         nonlinear iterations, nonlinear convergence failures, sensitivity f evaluations] */
 int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *jac, void *jac_work, void *jac_sp,
               double t0, int n_grid, const double *grid, const double *x0, double rtol, const double *atol,
-              int max_order, long max_steps, double max_step, int n_sens, int sens_in_error_test, const double *s0,
+              int adams, int max_order, long max_steps, double max_step, int n_sens, int sens_in_error_test, const double *s0,
               double *x_out, double *s_out, double *stats, char *msg, int msg_len) {
   ab_data d;
   memset(&d, 0, sizeof d);
@@ -187,9 +190,10 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
   N_Vector y = NULL, tol = NULL, *yS = NULL, *tolS = NULL;
   SUNMatrix A = NULL;
   SUNLinearSolver LS = NULL;
+  SUNNonlinearSolver NLS = NULL, NLS_sens = NULL;
   void *mem = NULL;
-  if (n <= 0 || n_grid < 1 || fun_init(&d.f, f, f_work, f_sp, 1) || fun_init(&d.jac, jac, jac_work, jac_sp, 1) ||
-      d.jac.nrow[0] != n || d.jac.ncol[0] != n) {
+  if (n <= 0 || n_grid < 1 || fun_init(&d.f, f, f_work, f_sp, 1) ||
+      fun_init(&d.jac, jac, jac_work, jac_sp, 1) || d.jac.nrow[0] != n || d.jac.ncol[0] != n) {
     if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
     goto done;
   }
@@ -197,19 +201,25 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
   flag = -1000;
   y = N_VNew_Serial(n, ctx);
   tol = N_VNew_Serial(n, ctx);
-  A = SUNDenseMatrix(n, n, ctx);
-  if (!y || !tol || !A) goto done;
+  if (!y || !tol) goto done;
   memcpy(N_VGetArrayPointer(y), x0, (size_t)n * sizeof(double));
   memcpy(N_VGetArrayPointer(tol), atol, (size_t)n * sizeof(double));
-  LS = SUNLinSol_Dense(y, A, ctx);
-  mem = CVodeCreate(CV_BDF, ctx);
-  if (!LS || !mem) goto done;
+  mem = CVodeCreate(adams ? CV_ADAMS : CV_BDF, ctx);
+  if (!mem) goto done;
   if ((flag = CVodeSetErrHandlerFn(mem, on_error, &d)) || (flag = CVodeInit(mem, cv_rhs, t0, y)) ||
       (flag = CVodeSetUserData(mem, &d)) || (flag = CVodeSVtolerances(mem, rtol, tol)) ||
-      (flag = CVodeSetLinearSolver(mem, LS, A)) || (flag = CVodeSetJacFn(mem, cv_jac)) ||
       (flag = CVodeSetMaxOrd(mem, max_order)) || (flag = CVodeSetMaxNumSteps(mem, max_steps)) ||
       (max_step > 0 && (flag = CVodeSetMaxStep(mem, max_step))))
     goto done;
+  flag = -1000;
+  if (adams) { /* Adams-Moulton with fixed-point iteration: no Jacobian, no linear solves */
+    NLS = SUNNonlinSol_FixedPoint(y, 0, ctx);
+    if (!NLS || (flag = CVodeSetNonlinearSolver(mem, NLS))) goto done;
+  } else { /* BDF with Newton on the compiled Jacobian, dense LU */
+    A = SUNDenseMatrix(n, n, ctx);
+    LS = A ? SUNLinSol_Dense(y, A, ctx) : NULL;
+    if (!LS || (flag = CVodeSetLinearSolver(mem, LS, A)) || (flag = CVodeSetJacFn(mem, cv_jac))) goto done;
+  }
   if (n_sens > 0) {
     yS = N_VCloneVectorArray(n_sens, y);
     tolS = N_VCloneVectorArray(n_sens, y);
@@ -221,6 +231,11 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
     if ((flag = CVodeSensInit(mem, n_sens, CV_STAGGERED, cv_sens, yS)) ||
         (flag = CVodeSensSVtolerances(mem, rtol, tolS)) || (flag = CVodeSetSensErrCon(mem, sens_in_error_test ? SUNTRUE : SUNFALSE)))
       goto done;
+    if (adams) {
+      flag = -1000;
+      NLS_sens = SUNNonlinSol_FixedPointSens(n_sens, y, 0, ctx);
+      if (!NLS_sens || (flag = CVodeSetNonlinearSolverSensStg(mem, NLS_sens))) goto done;
+    }
   }
   for (int k = 0; k < n_grid; k++) {
     realtype t;
@@ -252,6 +267,8 @@ done:
   if (yS) N_VDestroyVectorArray(yS, n_sens);
   if (tolS) N_VDestroyVectorArray(tolS, n_sens);
   if (LS) SUNLinSolFree(LS);
+  if (NLS) SUNNonlinSolFree(NLS);
+  if (NLS_sens) SUNNonlinSolFree(NLS_sens);
   if (A) SUNMatDestroy(A);
   if (y) N_VDestroy(y);
   if (tol) N_VDestroy(tol);
