@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -150,6 +151,26 @@ def test_adams_with_fixed_point_iteration_agrees_with_lsoda():
         direct.integrate_phase(model, p, x0, 0.0, 0.004, dt, 1e-10, options={"method": "rk4"})
 
 
+@pytest.mark.parametrize("step", [direct.integrate_phase, direct.integrate_phase_idas])
+def test_progress_moves_during_a_phase_and_ctrl_c_stops_it_in_c(step):
+    """The driver calls back at most every 0.1 s of wall time: the bar moves, and an exception raised
+    there (KeyboardInterrupt from Ctrl-C) stops the run inside C and is re-raised."""
+    cfg = defaults().replace(blades__missing=[3])
+    model, p, x0 = _state(cfg)
+    seen = []
+    t = time.perf_counter()
+    step(model, p, x0, 0.0, 0.2, sim.grid_step(RPM, 40), 1e-10, progress=seen.append)
+    wall = time.perf_counter() - t
+    assert abs(sum(seen) - 0.2) < 1e-12 and min(seen) >= 0
+    assert len(seen) >= int(wall / 0.1) // 2 + 1  # called back during the run, not only at its end
+
+    def interrupt(dt):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        step(model, p, x0, 0.0, 10.0, sim.grid_step(RPM, 40), 1e-10, progress=interrupt)  # minutes if not stopped
+
+
 def test_a_failed_phase_raises_with_the_time_reached():
     cfg = defaults().replace(blades__missing=[3])
     model, p, x0 = _state(cfg)
@@ -180,3 +201,22 @@ def test_cli_direct_integrator_without_a_compiled_library_is_one_line_exit_2(tmp
     lines = [ln for ln in out.stderr.splitlines() if ln.strip() and "warning" not in ln.lower()]
     assert len(lines) == 1 and "direct" in lines[0] and "Traceback" not in out.stderr
     assert out.stdout == ""
+
+
+def test_ctrl_c_stops_a_direct_run_promptly_with_exit_130(tmp_path):
+    """SIGINT while a phase runs in C: the interrupt surfaces at the driver's next callback (0.1 s)."""
+    import signal
+
+    cmd = [sys.executable, "-m", "autobal.runtime.cli.main", "simulate", "--rpm", "15000", "--t-end", "1200",
+           "--events", "0:3", "--json", "--integrator", "idas-direct", "--rtol", "1e-9"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(4.0)  # start-up, the equilibrium, then into the phase (the whole phase takes minutes)
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGINT)
+    try:
+        out, err = proc.communicate(timeout=60)  # before the change the run went on to its end
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise AssertionError("Ctrl-C was not honoured while the phase ran in C") from None
+    assert proc.returncode == 130, err
+    assert out == "" and "Traceback" not in err and "Exception ignored" not in err

@@ -21,8 +21,10 @@ these integrators raise ``SettingError`` with one line saying what to install; n
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import math
+import sys
 import time
 from importlib import resources
 
@@ -42,6 +44,8 @@ DEFAULT_OPTIONS = {"method": "bdf", "max_order": 3, "max_steps": 10_000_000, "ma
 _D, _P = ctypes.c_double, ctypes.POINTER(ctypes.c_double)
 _V = ctypes.c_void_p
 _MSG = 512
+_PROGRESS = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double)
+_INTERRUPTED = -2000
 _LOADED: dict[str, ctypes.CDLL] = {}  # binary key -> this process's loaded driver
 
 
@@ -73,11 +77,11 @@ def driver() -> ctypes.CDLL:
                            "fix: autobal cache clean") from None
     lib.ab_cvodes.restype = ctypes.c_int
     lib.ab_cvodes.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _D, _P,
-                              ctypes.c_int, ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, ctypes.c_int, _P, _P, _P, _P, ctypes.c_char_p,
-                              ctypes.c_int]
+                              ctypes.c_int, ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, ctypes.c_int, _P, _P, _P, _P, _PROGRESS,
+                              ctypes.c_char_p, ctypes.c_int]
     lib.ab_idas.restype = ctypes.c_int
     lib.ab_idas.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _P, _D,
-                            _P, ctypes.c_int, ctypes.c_long, _D, _P, _P, ctypes.c_char_p, ctypes.c_int]
+                            _P, ctypes.c_int, ctypes.c_long, _D, _P, _P, _PROGRESS, ctypes.c_char_p, ctypes.c_int]
     lib.ab_idas_matrix.restype = ctypes.c_int
     lib.ab_idas_matrix.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, _P]
     lib.ab_outputs.restype = ctypes.c_int
@@ -123,6 +127,52 @@ def _options(options) -> dict:
     return opts
 
 
+class _Watch:
+    """The driver's progress callback (called from C at most every 0.1 s of wall time): moves
+    ``progress`` by the time advanced, and is where a pending Ctrl-C surfaces while a phase runs in
+    C.  An exception there (the interrupt handler's KeyboardInterrupt fires as the callback is
+    entered, before any try of its own, so ctypes reports it as unraisable: ``running`` catches it
+    through ``sys.unraisablehook``) stops the run at the next call and is re-raised after it."""
+
+    def __init__(self, progress, t0: float):
+        self.progress, self.t, self.error = progress, float(t0), None
+        self.c = _PROGRESS(self)
+
+    def __call__(self, t: float) -> int:
+        if self.error is not None:
+            return 1
+        try:
+            if self.progress is not None:
+                self.progress(t - self.t)
+            self.t = t
+            return 0
+        except BaseException as e:  # KeyboardInterrupt above all
+            self.error = e
+            return 1
+
+    @contextlib.contextmanager
+    def running(self):
+        previous = sys.unraisablehook
+
+        def hook(u):
+            if u.object is self and self.error is None:
+                self.error = u.exc_value
+            elif u.object is not self:
+                previous(u)
+
+        sys.unraisablehook = hook
+        try:
+            yield
+        finally:
+            sys.unraisablehook = previous
+
+    def finish(self, flag: int, t1: float) -> None:
+        if self.error is not None:
+            raise self.error
+        if flag == 0 and self.progress is not None:
+            self.progress(t1 - self.t)
+
+
 def _stats(raw: np.ndarray, seconds: float) -> Stats:
     keys = ("steps", "f_evaluations", "jacobians", "linear_setups", "error_test_failures", "nonlinear_iterations",
             "nonlinear_failures", "sensitivity_f_evaluations")
@@ -139,7 +189,7 @@ def _fail(which: str, flag: int, raw: np.ndarray, msg, t0: float, t1: float):
 
 
 def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, tangents=None,
-           tangents_in_error_test: bool = False):
+           tangents_in_error_test: bool = False, progress=None):
     """One call of the driver's CVODES: (x on ``grid`` (len(grid), 2N), S at grid[-1] (2N, k) or
     None, Stats).  ``tangents`` (2N, k): initial tangent vectors, each in the state's magnitudes,
     integrated as forward sensitivities S' = (df/dx) S.
@@ -148,7 +198,8 @@ def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, 
     without them (shooting compares residuals of both kinds of run in its line search: an error
     test on the tangents changes the steps, and so x, by about the tolerance, which at 1e-10 and a
     multiplier of 19 stalled Newton at a scaled residual of 4e-7).  ``options``: ``DEFAULT_OPTIONS``
-    ("method": "bdf" with Newton on the compiled Jacobian, or "adams" with fixed-point iteration)."""
+    ("method": "bdf" with Newton on the compiled Jacobian, or "adams" with fixed-point iteration).
+    ``progress(dt)`` is called with the simulated time advanced, during the run."""
     lib = driver()
     opts = _options(options)
     n = model.n_state
@@ -164,13 +215,15 @@ def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, 
     s_out = np.empty((k, n)) if k else np.zeros(1)
     raw = np.zeros(9)
     msg = ctypes.create_string_buffer(_MSG)
+    watch = _Watch(progress, t0)
     ti = time.perf_counter()
-    flag = lib.ab_cvodes(n, _ptr(p), *_addresses(model, "rhs"), *_addresses(model, "rhs_jacobian"), float(t0),
-                         len(grid), _ptr(grid), _ptr(x0), float(rtol), _ptr(atol), int(opts["method"] == "adams"),
-                         int(opts["max_order"]),
-                         int(opts["max_steps"]), float(opts["max_step"]), k, int(tangents_in_error_test), _ptr(s0), _ptr(xs), _ptr(s_out), _ptr(raw),
-                         msg, _MSG)
+    with watch.running():
+        flag = lib.ab_cvodes(n, _ptr(p), *_addresses(model, "rhs"), *_addresses(model, "rhs_jacobian"), float(t0),
+                             len(grid), _ptr(grid), _ptr(x0), float(rtol), _ptr(atol), int(opts["method"] == "adams"),
+                             int(opts["max_order"]), int(opts["max_steps"]), float(opts["max_step"]), k,
+                             int(tangents_in_error_test), _ptr(s0), _ptr(xs), _ptr(s_out), _ptr(raw), watch.c, msg, _MSG)
     st = _stats(raw, time.perf_counter() - ti)
+    watch.finish(flag, float(grid[-1]))
     if flag != 0 or not np.all(np.isfinite(xs)):
         raise _fail("CVODES", flag, raw, msg, t0, float(grid[-1]))
     return xs, (s_out.T.copy() if k else None), st
@@ -180,9 +233,7 @@ def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=
     """As ``simulate.integrate_phase`` (the grid t0, t0 + dt, ..., t1; LSODA's tolerances), on CVODES
     in C; returns (t, x (len(t), 2N), n_rhs, n_jac, Stats)."""
     t = _grid(t0, t1, dt)
-    xs, _, st = cvodes(model, p, x0, t[1:], t0, rtol, options=options)
-    if progress is not None:
-        progress(t1 - t0)
+    xs, _, st = cvodes(model, p, x0, t[1:], t0, rtol, options=options, progress=progress)
     return t, np.vstack([np.asarray(x0, dtype=float)[None, :], xs]), st.n_rhs, st.n_jac, st
 
 
@@ -200,16 +251,17 @@ def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, prog
     ys = np.empty((len(grid), n))
     raw = np.zeros(9)
     msg = ctypes.create_string_buffer(_MSG)
+    watch = _Watch(progress, t0)
     ti = time.perf_counter()
-    flag = lib.ab_idas(nq, _ptr(p), *_addresses(model, "dynamic_residual"), *_addresses(model, "residual_jacobian"),
-                       *_addresses(model, "mass_matrix"), float(t0), len(grid), _ptr(grid), _ptr(x0), _ptr(yp0),
-                       float(rtol), _ptr(atol), int(opts["max_order"]), int(opts["max_steps"]), float(opts["max_step"]),
-                       _ptr(ys), _ptr(raw), msg, _MSG)
+    with watch.running():
+        flag = lib.ab_idas(nq, _ptr(p), *_addresses(model, "dynamic_residual"), *_addresses(model, "residual_jacobian"),
+                           *_addresses(model, "mass_matrix"), float(t0), len(grid), _ptr(grid), _ptr(x0), _ptr(yp0),
+                           float(rtol), _ptr(atol), int(opts["max_order"]), int(opts["max_steps"]), float(opts["max_step"]),
+                           _ptr(ys), _ptr(raw), watch.c, msg, _MSG)
     st = _stats(raw, time.perf_counter() - ti)
+    watch.finish(flag, t1)
     if flag != 0 or not np.all(np.isfinite(ys)):
         raise _fail("IDAS", flag, raw, msg, t0, t1)
-    if progress is not None:
-        progress(t1 - t0)
     return t, np.vstack([x0[None, :], ys]), st.n_rhs, st.n_jac, st
 
 

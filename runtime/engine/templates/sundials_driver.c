@@ -14,13 +14,15 @@
  *              dF/dy + cj dF/dy' = [cj I, -I; dE/dq, dE/dq_d + cj M] is assembled sparse from the
  *              compiled dE/dq, dE/dq_d and M and factored by KLU (no fill on the block-arrow).
  *
- * Return value: 0 on success, else the SUNDIALS flag (< 0) or -1000 for a bad argument; stats[0]
- * is then the time reached and msg holds the integrator's last error message.
+ * Return value: 0 on success, else the SUNDIALS flag (< 0), -1000 for a bad argument or -2000 when
+ * the progress callback asked to stop; stats[0] is then the time reached and msg holds the
+ * integrator's last error message.
  */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include <cvodes/cvodes.h>
 #include <idas/idas.h>
@@ -36,6 +38,26 @@ typedef long long ci; /* casadi_int of the generated code */
 typedef int (*cfun_t)(const double **arg, double **res, ci *iw, double *w, int mem);
 typedef int (*work_t)(ci *n_arg, ci *n_res, ci *n_iw, ci *n_w);
 typedef const ci *(*sparsity_t)(ci i);
+/* Called with the time reached, at most every PROGRESS_S of wall time; nonzero stops the run (the
+ * caller's way to honour Ctrl-C and to move a progress bar while a long phase runs in C). */
+typedef int (*progress_t)(double t);
+#define PROGRESS_S 0.1
+#define INTERRUPTED -2000
+
+static double wall_now(void) {
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* after grid point t: call progress when due; INTERRUPTED if it asks to stop */
+static int tick(progress_t progress, double *last, double t) {
+  if (!progress) return 0;
+  double now = wall_now();
+  if (now - *last < PROGRESS_S) return 0;
+  *last = now;
+  return progress(t) ? INTERRUPTED : 0;
+}
 
 /* One function of the generated library: entry points, work arrays, output patterns. */
 typedef struct {
@@ -176,7 +198,7 @@ static int cv_sens(int ns, realtype t, N_Vector y, N_Vector ydot, N_Vector *yS, 
 int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *jac, void *jac_work, void *jac_sp,
               double t0, int n_grid, const double *grid, const double *x0, double rtol, const double *atol,
               int adams, int max_order, long max_steps, double max_step, int n_sens, int sens_in_error_test, const double *s0,
-              double *x_out, double *s_out, double *stats, char *msg, int msg_len) {
+              double *x_out, double *s_out, double *stats, void *progress, char *msg, int msg_len) {
   ab_data d;
   memset(&d, 0, sizeof d);
   d.n = n;
@@ -237,12 +259,14 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
       if (!NLS_sens || (flag = CVodeSetNonlinearSolverSensStg(mem, NLS_sens))) goto done;
     }
   }
+  double last = wall_now();
   for (int k = 0; k < n_grid; k++) {
     realtype t;
     flag = CVode(mem, grid[k], y, &t, CV_NORMAL);
     stats[0] = t;
     if (flag < 0) goto done;
     memcpy(x_out + (size_t)k * n, N_VGetArrayPointer(y), (size_t)n * sizeof(double));
+    if ((flag = tick((progress_t)progress, &last, t))) goto done;
   }
   if (n_sens > 0) {
     realtype t;
@@ -379,7 +403,7 @@ static int ida_jac(realtype t, realtype cj, N_Vector yy, N_Vector yp, N_Vector r
 int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, void *rjac, void *rjac_work,
             void *rjac_sp, void *mass, void *mass_work, void *mass_sp, double t0, int n_grid, const double *grid,
             const double *y0, const double *yp0, double rtol, const double *atol, int max_order, long max_steps,
-            double max_step, double *y_out, double *stats, char *msg, int msg_len) {
+            double max_step, double *y_out, double *stats, void *progress, char *msg, int msg_len) {
   ab_data d;
   memset(&d, 0, sizeof d);
   d.nq = nq;
@@ -421,12 +445,14 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
       (flag = IDASetMaxOrd(mem, max_order)) || (flag = IDASetMaxNumSteps(mem, max_steps)) ||
       (max_step > 0 && (flag = IDASetMaxStep(mem, max_step))))
     goto done;
+  double last = wall_now();
   for (int k = 0; k < n_grid; k++) {
     realtype t;
     flag = IDASolve(mem, grid[k], &t, y, yp, IDA_NORMAL);
     stats[0] = t;
     if (flag < 0) goto done;
     memcpy(y_out + (size_t)k * n, N_VGetArrayPointer(y), (size_t)n * sizeof(double));
+    if ((flag = tick((progress_t)progress, &last, t))) goto done;
   }
   flag = 0;
 done:
