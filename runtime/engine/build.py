@@ -26,6 +26,12 @@ class BuildError(RuntimeError):
         self.crashed = crashed
 
 
+def key_flags(flags, libs) -> list[str]:
+    """The flags that enter a binary key: the compiler flags, and the libraries linked beyond libm (a
+    model library's key, which links libm alone, is what it was before libraries were named)."""
+    return [*flags, *libs] if tuple(libs) != ("-lm",) else list(flags)
+
+
 def build(source_dir: Path | None, out_dir: Path, source_key: str, cc: str = CC, flags=None,
           c_source: bytes | None = None, library: str = LIBRARY, libs=("-lm",)) -> Path:
     """Compile ``source_dir``'s C (or the bytes ``c_source``, already verified by the caller)
@@ -47,8 +53,7 @@ def build(source_dir: Path | None, out_dir: Path, source_key: str, cc: str = CC,
         if proc.returncode != 0:
             crashed = proc.returncode < 0 or "No space left on device" in proc.stderr
             raise BuildError(f"{cc} failed ({proc.returncode}): {proc.stderr.strip()[:2000]}", crashed)
-        inputs = keys.binary_inputs(source_key, cc, [*flags, *libs] if tuple(libs) != ("-lm",) else flags,
-                                    keys.sha256_bytes(c_bytes))
+        inputs = keys.binary_inputs(source_key, cc, key_flags(flags, libs), keys.sha256_bytes(c_bytes))
         manifest = {"kind": BINARY_KIND, "binary_key": keys.key_of(inputs), "inputs": inputs,
                     "files": {library: fileio.sha256_file(lib)}}
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")

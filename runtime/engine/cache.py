@@ -346,14 +346,14 @@ def ensure_library(slug: str, c_bytes: bytes, source_key: str, flags: list[str],
     """(directory, reused) of a valid library compiled from ``c_bytes`` in ``<cache>/bin``, keyed by
     ``keys.binary_inputs`` (source key, hash of the C, compiler, flags and libraries, platform).
     Raises ``build.BuildError`` when the compiler rejects the C (``EnvironmentFailure`` if it crashed)."""
+    from .build import BuildError, build, key_flags
+
     report = report or LoadReport()
-    linked = [*flags, *libs] if tuple(libs) != ("-lm",) else list(flags)
-    bkey = keys.key_of(keys.binary_inputs(source_key, CC, linked, keys.sha256_bytes(c_bytes)))
+    bkey = keys.key_of(keys.binary_inputs(source_key, CC, key_flags(flags, libs), keys.sha256_bytes(c_bytes)))
     report.binary_key = bkey
     out = cache_dir("bin") / binary_dir_name(slug, bkey)
     if _reusable(out, BINARY_KIND, "binary_key", bkey, report, f"compiled library {out}", "rebuilding"):
         return out, True
-    from .build import BuildError, build
 
     try:
         built = build(None, out, source_key, CC, flags, c_source=c_bytes, library=library, libs=libs)

@@ -12,8 +12,9 @@ Python, ctypes or CasADi runs between steps.
 - ``integrate_phase_idas`` (IDAS): the residual form F(y, y') = [q' - q_d; E(q, q_d, q_d')] = 0 on
   y = x = [q; q_d]; the Newton matrix [cj I, -I; dE/dq, dE/dq_d + cj M] is assembled sparse from the
   compiled dE/dq, dE/dq_d and M and factored by KLU, so a step costs O(blades), not O(N^3).
-- ``flow_with_sensitivities`` (CVODES): x(t) and the state-transition matrix applied to tangent
-  vectors, S' = (df/dx) S (forward sensitivities, staggered, in the error test), for shooting.
+- ``cvodes(..., tangents=...)``: x(t) and the state-transition matrix applied to tangent vectors,
+  S' = (df/dx) S (forward sensitivities, staggered, left out of the error test), for shooting
+  (``dynamics.flow(method="direct")``).
 
 State order: ``CompiledModel.coordinates``, x = [q; q_d].  Without SUNDIALS's headers and libraries
 these integrators raise ``SettingError`` with one line saying what to install; nothing else changes.
@@ -30,7 +31,11 @@ from importlib import resources
 
 import numpy as np
 
+from ... import files as fileio
+from ... import keys
 from ...artifacts import DRIVER_CFLAGS, DRIVER_LIBRARY, DRIVER_LIBS, DRIVER_SOURCE
+from . import cache
+from .build import BuildError
 from .errors import IntegrationError, SettingError
 from .sundials import Stats
 from .tolerances import state_scale
@@ -46,35 +51,37 @@ _V = ctypes.c_void_p
 _MSG = 512
 _PROGRESS = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double)
 _INTERRUPTED = -2000
-_LOADED: dict[str, ctypes.CDLL] = {}  # binary key -> this process's loaded driver
+_LOADED: dict[str, ctypes.CDLL] = {}  # hash of the driver's C -> this process's loaded driver
 
 
 def driver() -> ctypes.CDLL:
     """The compiled driver (built on first use, then from the cache); ``SettingError`` without SUNDIALS."""
-    from . import cache
-    from .build import BuildError
-
     c_bytes = resources.files("autobal.runtime.engine.templates").joinpath(DRIVER_SOURCE).read_bytes()
-    from ... import keys
-
     source_key = keys.sha256_bytes(c_bytes)
     loaded = _LOADED.get(source_key)
     if loaded is not None:
         return loaded
     if keys.compiler_identity(cache.CC) is None:
         raise SettingError(f"the direct SUNDIALS integrators need a C compiler ({cache.CC!r} not found)")
-    try:
-        out, _ = cache.ensure_library("sundials-driver", c_bytes, source_key, list(DRIVER_CFLAGS), DRIVER_LIBS,
-                                      DRIVER_LIBRARY)
-    except BuildError as e:
-        why = next((ln for ln in str(e).splitlines() if "error" in ln or "cannot find" in ln), str(e).splitlines()[0])
-        raise SettingError("the direct SUNDIALS integrators need SUNDIALS's C headers and libraries (Debian: "
-                           f"apt-get install libsundials-dev); the compiler said: {why.strip()[:200]}") from None
-    try:
-        lib = ctypes.CDLL(str(cache.private_library(out, DRIVER_LIBRARY)))
-    except OSError as e:
-        raise SettingError(f"the SUNDIALS driver will not load ({str(e).splitlines()[0][:200]}); "
-                           "fix: autobal cache clean") from None
+    for attempt in range(2):
+        try:
+            out, _ = cache.ensure_library("sundials-driver", c_bytes, source_key, list(DRIVER_CFLAGS), DRIVER_LIBS,
+                                          DRIVER_LIBRARY)
+        except BuildError as e:
+            why = next((ln for ln in str(e).splitlines() if "error" in ln or "cannot find" in ln), str(e).splitlines()[0])
+            raise SettingError("the direct SUNDIALS integrators need SUNDIALS's C headers and libraries (Debian: "
+                               f"apt-get install libsundials-dev); the compiler said: {why.strip()[:200]}") from None
+        try:
+            lib = ctypes.CDLL(str(cache.private_library(out, DRIVER_LIBRARY)))
+        except OSError as e:
+            lib, why = None, f"the SUNDIALS driver will not load ({str(e).splitlines()[0][:200]})"
+        else:
+            why = None if lib.ab_sundials_matches() else "the SUNDIALS installed is not the one the driver was built with"
+        if why is None:
+            break
+        fileio.remove_entry(out)  # built against another SUNDIALS (an upgrade keeps the names): rebuild once
+        if attempt:
+            raise SettingError(f"{why}; fix: reinstall libsundials-dev, then autobal cache clean")
     lib.ab_cvodes.restype = ctypes.c_int
     lib.ab_cvodes.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _D, _P,
                               ctypes.c_int, ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, ctypes.c_int, _P, _P, _P, _P, _PROGRESS,
@@ -86,7 +93,6 @@ def driver() -> ctypes.CDLL:
     lib.ab_idas_matrix.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, _P]
     lib.ab_outputs.restype = ctypes.c_int
     lib.ab_outputs.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, _V, _V, _V, ctypes.c_int, _P]
-    lib.ab_sundials_version.restype = ctypes.c_char_p
     _LOADED[source_key] = lib
     return lib
 
@@ -290,10 +296,3 @@ def outputs_on_grid(model, p, xs) -> tuple[np.ndarray, np.ndarray]:
     if lib.ab_outputs(model.n_state, len(xs), _ptr(xs), _ptr(p), *_addresses(model, "outputs"), 2, _ptr(out)):
         raise IntegrationError("the compiled outputs failed on the grid", t_reached=0.0)
     return out[:len(xs)].reshape(-1, 1).copy(), out[len(xs):].reshape(len(xs), n_tips)
-
-
-def flow_with_sensitivities(model, p, x0, t_end: float, tangents, rtol: float, atol=None):
-    """(x(t_end), S(t_end)) from x(0) = x0, S(0) = ``tangents`` (2N, k), on CVODES with forward
-    sensitivities S' = (df/dx) S: the state-transition matrix applied to the tangents."""
-    xs, S, _ = cvodes(model, p, x0, np.array([float(t_end)]), 0.0, rtol, atol, tangents=tangents)
-    return xs[-1], S

@@ -84,10 +84,12 @@ def _banded(J: np.ndarray, blocks: int) -> np.ndarray:
 FLOW_OPTIONS = {"max_order": 5}
 
 
-#: How shooting integrates ("lsoda" or "direct"); measured (BENCHMARKS.md, region II): one 10 ms
-#: segment of the 7500 rpm orbit with its 58 tangents takes 250 ms on LSODA's augmented system and
-#: 717 ms on CVODES's sensitivities, 41% of it in SUNDIALS's dense back substitutions (one per tangent
-#: per Newton iteration, where LSODA's block-banded solve takes all tangents at once).
+#: How shooting integrates ("lsoda" or "direct").  Measured 2026-12-15 on one 10 ms segment of the
+#: 7500 rpm orbit with its 52 tangents, rtol 1e-10: LSODA's augmented system 250 ms; CVODES in C with
+#: BDF-5 sensitivities 705 ms (41% in SUNDIALS's dense back substitutions, one per tangent per Newton
+#: iteration), with Adams and fixed-point iteration 600-670 ms, and the augmented system on Adams
+#: 540-720 ms (CVODES's per-step vector work on 2756 components).  Without tangents CVODES is the
+#: faster (Adams 12 ms, LSODA 25 ms).  BENCHMARKS.md, region II, has the whole orbit both ways.
 SHOOTING_METHOD = "lsoda"
 
 
@@ -108,8 +110,9 @@ def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None, m
     Returns (x (len(t), n), V (n, k) at t[-1] or None).  ``tangents`` (n, k) are the
     initial tangent vectors, each of the state's magnitudes (``diag(scale)`` gives the
     state-transition matrix times diag(scale)).  ``method``: "lsoda" (scipy; the tangents as an
-    augmented system) or "direct" (``method_for``: CVODES in C, the tangents as forward
-    sensitivities in the error test; the same tolerances).
+    augmented system, in the error test) or "direct" (``method_for``: CVODES in C, BDF up to
+    order 5, the tangents as forward sensitivities left out of the error test, so that x is the
+    same with or without them; the same tolerances).
     """
     x0 = np.asarray(x0, float)
     n = vf.n

@@ -28,6 +28,7 @@
 #include <idas/idas.h>
 #include <nvector/nvector_serial.h>
 #include <sundials/sundials_config.h>
+#include <sundials/sundials_version.h>
 #include <sunlinsol/sunlinsol_dense.h>
 #include <sunlinsol/sunlinsol_klu.h>
 #include <sunmatrix/sunmatrix_dense.h>
@@ -375,6 +376,13 @@ static int ida_pattern(ab_data *d) {
   return 0;
 }
 
+static void ida_data_free(ab_data *d) {
+  free(d->colptr); free(d->rowval); free(d->dst_q); free(d->dst_qd); free(d->dst_m); free(d->dst_cj);
+  fun_free(&d->res); /* a no-op when not initialised (zeroed) */
+  fun_free(&d->rjac);
+  fun_free(&d->mass);
+}
+
 static int ida_jac(realtype t, realtype cj, N_Vector yy, N_Vector yp, N_Vector rr, SUNMatrix J, void *user,
                    N_Vector t1, N_Vector t2, N_Vector t3) {
   ab_data *d = user;
@@ -474,10 +482,7 @@ done:
   if (yp) N_VDestroy(yp);
   if (tol) N_VDestroy(tol);
   if (ctx) SUNContext_Free(&ctx);
-  free(d.colptr); free(d.rowval); free(d.dst_q); free(d.dst_qd); free(d.dst_m); free(d.dst_cj);
-  fun_free(&d.res);
-  fun_free(&d.rjac);
-  fun_free(&d.mass);
+  ida_data_free(&d);
   return flag;
 }
 
@@ -518,9 +523,7 @@ done:
   if (y) N_VDestroy(y);
   if (yp) N_VDestroy(yp);
   if (ctx) SUNContext_Free(&ctx);
-  free(d.colptr); free(d.rowval); free(d.dst_q); free(d.dst_qd); free(d.dst_m); free(d.dst_cj);
-  fun_free(&d.rjac);
-  fun_free(&d.mass);
+  ida_data_free(&d);
   return flag;
 }
 
@@ -552,5 +555,10 @@ int ab_outputs(int n, int n_points, const double *xs, const double *p, void *fn,
   return flag;
 }
 
-/* The SUNDIALS version this driver was compiled against (checked against the loaded library). */
-const char *ab_sundials_version(void) { return SUNDIALS_VERSION; }
+/* 1 when the SUNDIALS this driver runs against is the one its headers described at compile time
+ * (the caller rebuilds the driver otherwise: a system upgrade keeps the library names). */
+int ab_sundials_matches(void) {
+  char running[64];
+  if (SUNDIALSGetVersion(running, (int)sizeof running)) return 0;
+  return strcmp(running, SUNDIALS_VERSION) == 0;
+}
