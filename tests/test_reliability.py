@@ -858,13 +858,15 @@ def test_cli_simulate_initial_state_not_converged_exits_3(crippled_newton, capsy
 
 
 def test_cli_simulate_integration_failure_exits_3(monkeypatch, capsys, tmp_path):
-    real = sim.odeint
+    import scipy.integrate
+
+    real = scipy.integrate.odeint
 
     def starved(*a, **kw):  # an integrator out of steps
         kw["mxstep"] = 3
         return real(*a, **kw)
 
-    monkeypatch.setattr(sim, "odeint", starved)
+    monkeypatch.setattr(scipy.integrate, "odeint", starved)  # simulate imports it where LSODA runs
     rc, out, err = _cli(capsys, ["simulate", "--rpm", "15000", "--t-end", "0.01", "--out", str(tmp_path / "o"),
                                  "--json"])
     check_contract(rc, out, err, json_mode=True)
@@ -875,6 +877,22 @@ def test_cli_simulate_integration_failure_exits_3(monkeypatch, capsys, tmp_path)
     # beyond the failure is uninitialised memory and must not be reported
     assert np.finfo(float).tiny <= obj["t_reached"] <= 0.01, obj["t_reached"]
     assert "reached t" in err
+
+
+@pytest.mark.parametrize("integrator", ["cvodes-direct", "idas-direct"])
+def test_cli_simulate_direct_integration_failure_exits_3(integrator, monkeypatch, capsys, tmp_path):
+    from autobal.runtime.engine import direct
+
+    if not direct.available() and not os.environ.get("CI"):
+        pytest.skip("SUNDIALS headers and libraries not installed")
+    monkeypatch.setitem(direct.DEFAULT_OPTIONS, "max_steps", 3)  # out of steps inside C
+    rc, out, err = _cli(capsys, ["simulate", "--rpm", "15000", "--t-end", "0.01", "--events", "0:3", "--out",
+                                 str(tmp_path / "o"), "--json", "--integrator", integrator])
+    check_contract(rc, out, err, json_mode=True)
+    assert rc == 3
+    obj = json.loads(out)
+    assert obj["converged"] is False and 0.0 < obj["t_reached"] < 0.01
+    assert "reached t" in err and "failed near t" in err and not (tmp_path / "o").exists()
 
 
 def test_sweep_not_converged_exits_3(crippled_newton, capsys):
