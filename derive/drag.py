@@ -35,6 +35,10 @@ import numpy as np
 from . import modes
 from .symbols import BLADE_PARAMETERS, GLOBAL_PARAMETERS
 
+#: Gauss-Legendre nodes of the drag's forces and of their Jacobians, per mode count (``_gauss``); a mode
+#: count not listed uses the table.  Chosen by measurement (module docstring).
+GAUSS_NODES: dict[str, dict[int, int]] = {"force": {3: 24, 4: 30, 5: 36}, "jacobian": {4: 30, 5: 36}}
+
 _G = [n for n, _, _ in GLOBAL_PARAMETERS]
 _B = [n for n, _, _ in BLADE_PARAMETERS]
 
@@ -83,8 +87,23 @@ def coefficients(n_modes: int, q, qd, p_global, p_blade):
     return c, lever, sigma, (cp, sn, L)
 
 
-def force(n_modes: int, q, qd, p_global, p_blade) -> ca.SX:
-    """Q (3 + n_modes), the generalised drag forces on [v_h, w_h, phi, eta_1..n] (N, N, N m, N)."""
+def scheme(n_modes: int, rule="auto", output: str = "force"):
+    """The scheme of ``force`` or ``jacobians`` (``output``): "table", or the number of Gauss nodes
+    ("auto": ``GAUSS_NODES[output]``, else the table)."""
+    if rule == "auto":
+        return GAUSS_NODES[output].get(n_modes, "table")
+    if rule != "table" and not (isinstance(rule, int) and rule > 0):
+        raise ValueError(f"drag rule must be 'auto', 'table' or a node count, not {rule!r}")
+    return rule
+
+
+def force(n_modes: int, q, qd, p_global, p_blade, rule="auto") -> ca.SX:
+    """Q (3 + n_modes), the generalised drag forces on [v_h, w_h, phi, eta_1..n] (N, N, N m, N).
+
+    ``rule``: "table", a number of Gauss nodes, or "auto" (``GAUSS_NODES["force"]``, else the table)."""
+    scheme_ = scheme(n_modes, rule)
+    if scheme_ != "table":
+        return _gauss(n_modes, q, qd, p_global, p_blade, scheme_, jacobian=False)
     c, lever, _, (cp, sn, L) = coefficients(n_modes, q, qd, p_global, p_blade)
     T = triple_table(n_modes)
     nb = len(c)
@@ -120,12 +139,16 @@ def full_table(n_modes: int) -> np.ndarray:
     return T
 
 
-def jacobians(n_modes: int, q, qd, p_global, p_blade) -> tuple[ca.SX, ca.SX]:
+def jacobians(n_modes: int, q, qd, p_global, p_blade, rule="auto") -> tuple[ca.SX, ca.SX]:
     """(dQ/dq, dQ/dqd), each (3 + n_modes) x (3 + n_modes); ``q`` and ``qd`` must be SX symbols.
 
-    By the chain rule through the basis coefficients: du_c/dc_a = 2 sum_b T_abc c_b (one
+    ``rule`` as for ``force`` ("auto": ``GAUSS_NODES["jacobian"]``); the Gauss rule's derivatives are ``_gauss``'s closed forms.  The table's:
+    by the chain rule through the basis coefficients: du_c/dc_a = 2 sum_b T_abc c_b (one
     symmetric matrix, about 1/4 of the operations of AD through ``force``), and dc/dx, d lever/dx
     from CasADi on the short coefficient expressions."""
+    scheme_ = scheme(n_modes, rule, "jacobian")
+    if scheme_ != "table":
+        return _gauss(n_modes, q, qd, p_global, p_blade, scheme_, jacobian=True)
     c, lever, _, (cp, sn, L) = coefficients(n_modes, q, qd, p_global, p_blade)
     T = full_table(n_modes)
     nb = len(c)
@@ -153,3 +176,105 @@ def jacobians(n_modes: int, q, qd, p_global, p_blade) -> tuple[ca.SX, ca.SX]:
         extra[2, :] = ca.horzcat(*u[:nl]) @ dlever
         out.append(scale * (R @ ca.jacobian(cv, x) + extra))
     return out[0], out[1]
+
+
+@lru_cache(maxsize=None)
+def node_values(n_modes: int, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(xi, w, phi, S): the ``order``-point Gauss-Legendre rule on the unit blade, phi[m, j] = phi_j(xi_m)
+    and S[m, j, l] = S_hat_jl(xi_m) (symmetric in j, l)."""
+    xi, w = modes.gauss_legendre(order)
+    phi = np.array([modes.shape(j, xi) for j in range(1, n_modes + 1)]).T.reshape(order, n_modes)
+    S = np.empty((order, n_modes, n_modes))
+    for j in range(n_modes):
+        for l in range(j, n_modes):
+            S[:, j, l] = S[:, l, j] = modes.strain_at_nodes(j + 1, l + 1, order)
+    return xi, w, phi, S
+
+
+def _sum(terms):
+    acc = terms[0]
+    for t in terms[1:]:
+        acc = acc + t
+    return acc
+
+
+def _gauss(n_modes: int, q, qd, p_global, p_blade, order: int, jacobian: bool):
+    """The drag by the ``order``-point Gauss rule: Q, or (dQ/dq, dQ/dqd) in closed form.
+
+    At node m: s_m = sum_(j<=l) S_hat_jl sigma_jl = z_m . eta / 2 (z_mi = sum_l S_hat_il eta_l = ds_m/deta_i),
+    r_m = R_h + L xi_m - s_m / L, the normal velocity v_m = p3 + rate r_m + sum_j phi_j eta_d_j and the
+    twist lever tw_m = r_m + v_h cos psi + w_h sin psi;
+
+        Q = -c_d L sum_m w_m v_m^2 [-sin psi, cos psi, tw_m, phi_1 .. phi_n].
+
+    The derivatives: dv_m/d(v_h, w_h, eta_i) = rate (cos psi, sin psi, -z_mi / L), dv_m/d(v_h', w_h',
+    phi', eta_i') = (-sin psi, cos psi, tw_m, phi_i), and, for the twist row, dtw_m/d(v_h, w_h, eta_i) =
+    (cos psi, sin psi, -z_mi / L); so each entry is one sum over the nodes."""
+    n = n_modes
+    xi, wts, PHI, S = node_values(n, order)
+    Om, R_h, c_d = (p_global[_G.index(k)] for k in ("Omega", "R_h", "c_d"))
+    psi, L = p_blade[_B.index("psi")], p_blade[_B.index("L")]
+    v, w = q[0], q[1]
+    eta, eta_d = [q[3 + j] for j in range(n)], [qd[3 + j] for j in range(n)]
+    rate = Om + qd[2]
+    cp, sn = ca.cos(psi), ca.sin(psi)
+    p3 = -sn * (qd[0] - rate * w) + cp * (qd[1] + rate * v)
+    base = cp * v + sn * w
+    inv_L = 1.0 / L
+    pairs = [(j, l) for j in range(n) for l in range(j, n)]
+    sigma = [(0.5 if j == l else 1.0) * eta[j] * eta[l] for j, l in pairs]
+    U = T = 0  # sum w v^2, sum w v^2 tw
+    P = [0] * n  # sum w v^2 phi_j
+    # Jacobian sums, h = w v and g = h (rate tw + v / 2) (the twist row's d(v^2 tw)/2 over dv/d(v_h, w_h, eta)):
+    A0 = At = D = G0 = 0  # sum h, h tw, h tw^2, g
+    Aj, E, B0, Bg = ([0] * n for _ in range(4))  # sum h phi_j, h tw phi_j, h z_i, g z_i
+    Bj = [[0] * n for _ in range(n)]  # sum h phi_j z_i
+    F = [[0] * n for _ in range(n)]  # sum h phi_j phi_i (j <= i)
+    for m in range(order):
+        # node constants as SX nodes, each built once (SX does not merge equal constants)
+        phi_m = [ca.SX(float(x)) for x in PHI[m]]
+        S_m = [[None] * n for _ in range(n)]
+        for j, l in pairs:
+            S_m[j][l] = S_m[l][j] = ca.SX(float(S[m, j, l]))
+        if jacobian:
+            z = [_sum([S_m[i][l] * eta[l] for l in range(n)]) for i in range(n)]
+            s_m = 0.5 * _sum([z[i] * eta[i] for i in range(n)])
+        else:
+            s_m = _sum([S_m[j][l] * x for (j, l), x in zip(pairs, sigma)])
+        r_m = (R_h + float(xi[m]) * L) - s_m * inv_L
+        v_m = p3 + rate * r_m + _sum([phi_m[j] * eta_d[j] for j in range(n)])
+        tw_m = base + r_m
+        h_m = float(wts[m]) * v_m  # w_m v_m
+        if not jacobian:
+            e_m = h_m * v_m  # w_m v_m^2
+            U, T = U + e_m, T + e_m * tw_m
+            P = [P[j] + phi_m[j] * e_m for j in range(n)]
+            continue
+        ht = h_m * tw_m
+        g_m = h_m * (rate * tw_m + 0.5 * v_m)
+        hz = [h_m * z[i] for i in range(n)]
+        A0, At, D, G0 = A0 + h_m, At + ht, D + ht * tw_m, G0 + g_m
+        for i in range(n):
+            Aj[i] = Aj[i] + phi_m[i] * h_m
+            E[i] = E[i] + phi_m[i] * ht
+            B0[i] = B0[i] + hz[i]
+            Bg[i] = Bg[i] + g_m * z[i]
+            for j in range(n):
+                Bj[j][i] = Bj[j][i] + phi_m[j] * hz[i]
+                if j <= i:
+                    F[j][i] = F[j][i] + float(PHI[m, j] * PHI[m, i]) * h_m
+    scale = -c_d * L
+    if not jacobian:
+        return ca.vertcat(*[scale * x for x in [-sn * U, cp * U, T] + P])
+    # rows by lever: v_h, w_h -> (-sin psi, cos psi) x 1; phi -> tw; eta_j -> phi_j.  Factor 2: d(v^2) = 2 v dv
+    dv_q = (cp * rate, sn * rate)  # dv/dv_h, dv/dw_h
+    k_eta = -rate * inv_L  # dv/deta_i = k_eta z_i
+    one_q = [A0 * dv_q[0], A0 * dv_q[1], 0] + [k_eta * B0[i] for i in range(n)]
+    one_qd = [-sn * A0, cp * A0, At] + Aj
+    Jq = [[-sn * x for x in one_q], [cp * x for x in one_q], [cp * G0, sn * G0, 0] + [-inv_L * x for x in Bg]]
+    Jq += [[Aj[j] * dv_q[0], Aj[j] * dv_q[1], 0] + [k_eta * Bj[j][i] for i in range(n)] for j in range(n)]
+    Jqd = [[-sn * x for x in one_qd], [cp * x for x in one_qd], [-sn * At, cp * At, D] + E]
+    Jqd += [[-sn * Aj[j], cp * Aj[j], E[j]] + [F[min(i, j)][max(i, j)] for i in range(n)] for j in range(n)]
+    two = 2.0 * scale
+    mat = lambda rows: ca.vertcat(*[ca.horzcat(*[two * x for x in r]) for r in rows])
+    return mat(Jq), mat(Jqd)

@@ -81,6 +81,16 @@ def _nodes(order: int) -> tuple[np.ndarray, np.ndarray]:
     return 0.5 * (x + 1.0), 0.5 * w
 
 
+def gauss_legendre(order: int) -> tuple[np.ndarray, np.ndarray]:
+    """(nodes, weights) of the ``order``-point Gauss-Legendre rule on [0, 1]."""
+    return _nodes(int(order))
+
+
+def strain_at_nodes(j: int, l: int, order: int, inner: int = INNER_ORDER) -> np.ndarray:
+    """S_hat_jl = int_0^xi phi_j' phi_l' at the nodes of ``gauss_legendre(order)``."""
+    return _strain_at_nodes(int(j), int(l), int(order), int(inner))
+
+
 @lru_cache(maxsize=None)
 def _strain_at_nodes(j: int, l: int, outer: int, inner: int) -> np.ndarray:
     """S_hat_jl at the outer nodes: int_0^xi phi_j' phi_l' by nested Gauss-Legendre."""
