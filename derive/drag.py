@@ -1,4 +1,5 @@
-"""The exact form's blade drag, emitted as bilinear forms with precomputed numeric coefficients.
+"""The exact form's blade drag, emitted with precomputed numeric coefficients: a table of triple
+integrals (bilinear forms) or a Gauss-Legendre rule on the blade, whichever is cheaper.
 
 The drag of blade i (Eq. 8a, exact kinematics, ``components.blade_drag(n, "exact")``) is
 
@@ -9,19 +10,50 @@ The drag of blade i (Eq. 8a, exact kinematics, ``components.blade_drag(n, "exact
 On the unit blade (x = L xi, Phi_j(x) = phi_j(xi), S_jl(x) = S_hat_jl(xi) / L) both v_n and the
 levers are combinations of one basis of fields,
 
-    g = [1, xi, S_hat_jl (j <= l), phi_j]             (2 + n(n+1)/2 + n functions),
+    g = [1, xi, S_hat_jl (j <= l), phi_j]             (nb = 2 + n(n+1)/2 + n functions),
 
-with state-dependent coefficients (``coefficients``).  Hence
+with state-dependent coefficients (``coefficients``).
 
-    Q_k = -c_d L sum_c lambda_kc u_c,   u_c = sum_ab c_a c_b T_abc,   T_abc = int_0^1 g_a g_b g_c dxi,
+The table.  Q_k = -c_d L sum_c lambda_kc u_c,   u_c = sum_ab c_a c_b T_abc,   T_abc = int_0^1 g_a g_b g_c dxi,
 
 and T is a table of numbers, the same dimensionless integrals (``modes.dimensionless``) that the
 symbolic path evaluates per blade as polynomials in R_h and L.  Nothing about the blade's length or
 the hub radius is integrated at run time, and the expansion of v_n^2 lever into monomials of degree
-up to 6 in eta (what ``components`` derives, about 5000 operations per blade) becomes about 1500.
+up to 6 in eta (what ``components`` derives; 5048 SX instructions for the forces at 3 modes) becomes
+1998.  Its cost grows as nb^3 / 2 (the nb (nb + 1) / 2 products c_a c_b, each in nb sums).
 
-The values equal the symbolic derivation's to rounding (a test checks 1e-12 relative); the
-symbolic path stays selectable (``emit.component_functions(..., symbolic_drag=True)``).
+The Gauss rule (``_gauss``).  With M nodes xi_m, weights w_m and the node values phi_j(xi_m),
+S_hat_jl(xi_m) precomputed (``node_values``),
+
+    Q_k = -c_d L sum_m w_m v_n(xi_m)^2 lever_k(xi_m),
+
+v_n and the twist lever at each node from the state in O(n^2) operations; the Jacobians in closed
+form through dv_n(xi_m)/dx (each entry one sum over the nodes).  The table is itself the 120-point
+rule of ``modes.dimensionless`` (T_abc = sum_m w_m g_a g_b g_c(xi_m)): at 120 nodes the two agree to
+rounding, and fewer nodes suffice because the integrands are entire.  The node count per mode count
+(``GAUSS_NODES``): on random states far from the origin (the tests' states: eta ~ 3e-2 m on blades 0.05-0.4 m long) the
+largest relative difference to the table, forces and Jacobians alike, falls below 1e-12 at 22, 28
+and 34 nodes for 3, 4 and 5 modes, then by a factor ~40 per two nodes; two nodes more (24, 30, 36)
+put the truncation under the rounding (measured: 5.7e-14, 6.1e-14, 8.3e-14 over 200 states).
+
+Emitted where it is measured cheaper (SX instructions of the drag alone, ``n_instructions()``,
+table -> Gauss rule at the count above; 1 and 2 modes at 12 and 18 nodes):
+
+    modes   forces            Jacobians (dQ/dq, dQ/dqd)
+    1         171 ->   285      303 ->  609     table
+    2         610 ->   613      875 -> 1494     table
+    3        1998 ->  1146     2509 -> 3072     Gauss forces, table Jacobians
+    4        5651 ->  1938     6576 -> 5559     Gauss
+    5       14006 ->  3043    15578 -> 9171     Gauss
+
+At 3 modes the two parts use different schemes; the Jacobians are then those of the table's forces,
+which differ from the rule's by ~1e-13 relative.  Whole models (bare C, 64 blades x 5 modes, one lost,
+2 balls): rhs and dynamic_residual about 2.2x faster, residual_jacobian about 1.25x (its blade
+inertia part is unchanged); at 8 blades x 3 modes rhs 4.1 -> 3.0 us.
+
+The values equal the symbolic derivation's to rounding (a test checks 1e-12 relative, 1-3 modes;
+the Gauss rule against the table at 3-5 modes); the symbolic path stays selectable
+(``emit.component_functions(..., symbolic_drag=True)``), and each scheme through ``rule``.
 """
 
 from __future__ import annotations

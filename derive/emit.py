@@ -64,9 +64,10 @@ class ComponentSX:
     constants (``integrals.BladeIntegral.scaled``).  Derivatives are the exact polynomial
     derivatives of the derivation, in Horner form, not AD of the emitted graph (which
     is several times larger).  The exact form's drag is the exception: its forces are
-    bilinear forms over a numeric table of blade integrals (``drag.force``, 2-3x fewer
-    operations than the expanded polynomial), their derivatives by the chain rule
-    (``drag.jacobians``); ``symbolic_drag=True`` keeps the expanded derivation.
+    bilinear forms over a numeric table of blade integrals or, at 3-5 modes, a Gauss-Legendre
+    rule on the blade (``drag.force``; for the forces at 3 modes 2.5x and 4.4x fewer
+    operations than the expanded polynomial), their derivatives by the chain rule (``drag.jacobians``);
+    ``symbolic_drag=True`` keeps the expanded derivation.
     """
 
     INPUTS = ["q_hub", "qd_hub", "q_own", "qd_own", "qdd", "p_global", "p_blade"]
@@ -85,7 +86,7 @@ class ComponentSX:
         self.energies = [ca.SX(0), ca.SX(0), ca.SX(0)]
         for t in templates:
             if t.name == "drag_exact" and not symbolic_drag:
-                # numeric triple-product table instead of the expanded polynomial (derive/drag.py)
+                # numeric table or Gauss rule instead of the expanded polynomial (derive/drag.py)
                 Q = drag.force(n, q, qd, pg, pb)
                 self.force += Q
                 dq, dqd = drag.jacobians(n, q, qd, pg, pb)
@@ -159,7 +160,7 @@ def component_functions(structure, symbolic_drag: bool = False) -> dict[str, dic
     """SX Functions of the hub, the generic blade (inertia + drag) and the generic ball.
 
     ``symbolic_drag``: the exact form's drag from the expanded sympy derivation (the path before
-    ``derive/drag.py``; kept as the tests' oracle) instead of the numeric triple-product table."""
+    ``derive/drag.py``; kept as the tests' oracle) instead of the numeric table or Gauss rule."""
     form, n = structure.form, structure.n_modes
     groups = {"hub": [components.hub(form)]}
     if structure.present:
