@@ -47,9 +47,11 @@ table -> Gauss rule at the count above; 1 and 2 modes at 12 and 18 nodes):
     5       14006 ->  3043    15578 -> 9171     Gauss
 
 At 3 modes the two parts use different schemes; the Jacobians are then those of the table's forces,
-which differ from the rule's by ~1e-13 relative.  Whole models (bare C, 64 blades x 5 modes, one lost,
-2 balls): rhs and dynamic_residual about 2.2x faster, residual_jacobian about 1.25x (its blade
-inertia part is unchanged); at 8 blades x 3 modes rhs 4.1 -> 3.0 us.
+which differ from the rule's by ~1e-13 relative.  Per blade at 5 modes (inertia + drag): blade_blocks
+20103 -> 9261 instructions, blade_jacobian 26232 -> 19952.  Whole models, bare C, table -> Gauss rule
+(one blade lost, 2 balls; medians): 64 blades x 5 modes rhs 297 -> 145 us, dynamic_residual 282 -> 130,
+residual_jacobian 417 -> 330 (its blade inertia part is unchanged), rhs_jacobian 2.49 -> 2.25 ms (mostly
+M^-1 dE/dx); 8 x 5 rhs 33.7 -> 16.5 us; 8 x 3 rhs 4.1 -> 3.0 us, dynamic_residual 3.9 -> 2.7 us.
 
 The values equal the symbolic derivation's to rounding (a test checks 1e-12 relative, 1-3 modes;
 the Gauss rule against the table at 3-5 modes); the symbolic path stays selectable
