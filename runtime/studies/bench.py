@@ -187,7 +187,7 @@ def symbolic_drag_model(st, directory: Path):
 
 def exact_cost(n_blades: int = 8, repeats: int = 9) -> dict:
     """One f and one df/dx at ``n_blades`` x 3 modes, one blade lost: the exact form as emitted
-    today (numeric drag table), as emitted before (expanded symbolic drag) and the paper form,
+    today (numeric drag: Gauss rule or table, derive/drag.py), as emitted before (expanded symbolic drag) and the paper form,
     alternated in one process; through the Python call (``model.rhs(x, p)``) and bare C (``bind``)."""
     from ...structure import Structure
     from ..engine.config import defaults
@@ -751,7 +751,7 @@ def render(r: dict) -> str:
                 "building the lambdified functions costs " + ", ".join(f"{e['lambdify_build_s']:.0f} s ({e['blades']} blades)" for e in r["eval"] if e["lambdify_build_s"]) + "; beyond 32 blades it is not built.", ""]
     if "exactf" in r:
         e = r["exactf"]
-        names = {"exact": "exact form (numeric drag table, derive/drag.py)",
+        names = {"exact": "exact form (numeric drag, derive/drag.py: forces by a Gauss rule from 3 modes)",
                  "exact_symbolic_drag": "exact form, drag expanded symbolically (before)", "paper": "paper form"}
         out += [f"## Exact form against paper form: one f and one df/dx ({e['blades']} blades x 3 modes, one lost; microseconds)", "",
                 "| model | f: Python call | f: bare C | df/dx: Python call | df/dx: bare C |", "|---|---|---|---|---|"]
