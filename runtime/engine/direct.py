@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import math
 import sys
 import time
 from importlib import resources
@@ -38,7 +37,7 @@ from . import cache
 from .build import BuildError
 from .errors import IntegrationError, SettingError
 from .sundials import Stats
-from .tolerances import state_scale
+from .tolerances import phase_grid, state_scale
 
 #: Settings of both integrators.  BDF capped at order 3 as in ``sundials.DEFAULT_OPTIONS`` (the
 #: blades' lightly damped modes sit near the imaginary axis, outside BDF-4/5's stability wedges).
@@ -116,11 +115,6 @@ def _addresses(model, name: str):
         raise SettingError("the direct SUNDIALS integrators run on the compiled library; this model runs in CasADi's "
                            "virtual machine (no C compiler)")
     return fn.addresses
-
-
-def _grid(t0: float, t1: float, dt: float) -> np.ndarray:
-    n = max(2, int(math.ceil((t1 - t0) / dt - 1e-9)) + 1)
-    return np.linspace(t0, t1, n)
 
 
 def _options(options) -> dict:
@@ -238,7 +232,7 @@ def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, 
 def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=None):
     """As ``simulate.integrate_phase`` (the grid t0, t0 + dt, ..., t1; LSODA's tolerances), on CVODES
     in C; returns (t, x (len(t), 2N), n_rhs, n_jac, Stats)."""
-    t = _grid(t0, t1, dt)
+    t = phase_grid(t0, t1, dt)
     xs, _, st = cvodes(model, p, x0, t[1:], t0, rtol, options=options, progress=progress)
     return t, np.vstack([np.asarray(x0, dtype=float)[None, :], xs]), st.n_rhs, st.n_jac, st
 
@@ -247,7 +241,7 @@ def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, prog
     """As ``integrate_phase``, on IDAS in C on the residual form with KLU's sparse Newton solves."""
     lib = driver()
     opts = _options(options)
-    t = _grid(t0, t1, dt)
+    t = phase_grid(t0, t1, dt)
     nq, n = model.n_dof, model.n_state
     x0 = np.ascontiguousarray(x0, dtype=float)
     p = np.ascontiguousarray(p, dtype=float)

@@ -23,7 +23,7 @@ import numpy as np
 
 from .equilibrium import wrap_degrees
 from .errors import IntegrationError
-from .tolerances import state_scale
+from .tolerances import phase_grid, state_scale
 
 
 @dataclass(frozen=True)
@@ -94,8 +94,7 @@ def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, atol=None, progress=Non
     ``p_at(t)``: the parameter vector at time t, for a speed that varies (``speed.Profile.apply``;
     None: ``p`` throughout, the constant-speed path); ``tcrit``: times where it has a kink.
     """
-    n = max(2, int(math.ceil((t1 - t0) / dt - 1e-9)) + 1)
-    t = np.linspace(t0, t1, n)
+    t = phase_grid(t0, t1, dt)
     if atol is None:
         atol = rtol * state_scale(model.coordinates)
     counts = [0, 0]

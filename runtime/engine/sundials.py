@@ -25,14 +25,13 @@ State order: that of the phase's model (``CompiledModel.coordinates``), x = [q; 
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import IntegrationError
-from .tolerances import state_scale
+from .tolerances import phase_grid, state_scale
 
 #: CVODES settings, chosen by measurement on the Table 3 phases (bench.py, ``table3_integrators``):
 #: BDF capped at order 3 with Newton iterations on the compiled Jacobian.  The blades' second and
@@ -96,8 +95,7 @@ def integrator(model, p, t0: float, grid, rtol: float = 1e-8, options: dict | No
 def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=None):
     """Integrate one phase on the grid t0, t0 + dt, ..., t1 (t1 included), as
     ``simulate.integrate_phase``; returns (t, x (len(t), 2N), n_rhs, n_jac, Stats)."""
-    n = max(2, int(math.ceil((t1 - t0) / dt - 1e-9)) + 1)
-    t = np.linspace(t0, t1, n)
+    t = phase_grid(t0, t1, dt)
     tb = time.perf_counter()
     I, scale = integrator(model, p, t0, t[1:], rtol, options)
     stats = Stats(seconds_build=time.perf_counter() - tb)
@@ -196,8 +194,7 @@ def leaves_first(coordinates) -> np.ndarray:
 def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=None):
     """As ``integrate_phase`` (same grid, tolerances and return values), with IDAS on the residual
     form and sparse Newton solves."""
-    n_grid = max(2, int(math.ceil((t1 - t0) / dt - 1e-9)) + 1)
-    t = np.linspace(t0, t1, n_grid)
+    t = phase_grid(t0, t1, dt)
     x0 = np.asarray(x0, dtype=float)
     tb = time.perf_counter()
     I, P = idas_integrator(model, p, t0, t[1:], rtol, options)

@@ -1,10 +1,13 @@
-"""Typical magnitude of each state: the absolute tolerances and the scaling of every integrator.
+"""What every integrator shares: the typical magnitude of each state (the absolute tolerances and the
+scaling) and the output grid of a phase (``phase_grid``).
 
 ``state_scale(coordinates)`` is (2N,) for x = [q; qd]: 1 mm for the hub and the blade modes,
 0.01 rad for the twist, 1 rad for the ball angles, and 1000 times those for the rates.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -16,3 +19,9 @@ def state_scale(coordinates: list[str]) -> np.ndarray:
     q = np.array([SCALES[c] if c in SCALES else SCALES[c.split("_")[0] if c.startswith("eta") else "phi_b"]
                   for c in coordinates])
     return np.concatenate([q, RATE_SCALE * q])
+
+
+def phase_grid(t0: float, t1: float, dt: float) -> np.ndarray:
+    """The output grid every integrator uses for a phase: t0, t0 + dt, ..., t1 (t1 included, at
+    least the two ends), evenly spaced."""
+    return np.linspace(t0, t1, max(2, int(math.ceil((t1 - t0) / dt - 1e-9)) + 1))

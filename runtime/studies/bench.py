@@ -82,8 +82,8 @@ def derivation_times(blades=(8, 16, 32, 64), modes=(3, 5), forms=("exact", "pape
                 code = f"""
                     import json, time
                     t = time.perf_counter()
-                    from autobal.derive.model import derive
-                    from autobal.derive.structure import Structure
+                    from autobal.derive.lagrange import derive
+                    from autobal.structure import Structure
                     st = Structure(n_blades={n}, n_modes={m}, missing=(), n_balls=2, form="{form}")
                     model = derive(st)
                     for piece in model.pieces:
@@ -106,8 +106,8 @@ def derivation_times(blades=(8, 16, 32, 64), modes=(3, 5), forms=("exact", "pape
 GEN_CODE = """
     import json, time, os
     t = time.perf_counter()
-    from autobal.derive.structure import Structure
-    from autobal.runtime.loader import load
+    from autobal.structure import Structure
+    from autobal.runtime.engine.loader import load_model as load
     m = load(Structure(n_blades={n}, n_modes={m}, missing={missing}, n_balls=2, form="{form}"))
     print(json.dumps({{"seconds": time.perf_counter() - t, "reused": [m.report.sources_reused, m.report.binary_reused],
                       "backend": m.backend}}))
@@ -452,9 +452,9 @@ def scale_64x5() -> dict:
             import json, time
             import numpy as np
             t = time.perf_counter()
-            from autobal.derive.structure import Structure
-            from autobal.runtime.loader import load
-            from autobal.runtime.config import defaults
+            from autobal.structure import Structure
+            from autobal.runtime.engine.loader import load_model as load
+            from autobal.runtime.engine.config import defaults
             st = Structure(n_blades=64, n_modes=5, missing=(1,), n_balls=2, form="exact")
             m = load(st)
             t_build = time.perf_counter() - t
@@ -464,7 +464,7 @@ def scale_64x5() -> dict:
             import timeit
             f = min(timeit.repeat(lambda: m.rhs(x, p), number=50, repeat=5)) / 50
             jac = min(timeit.repeat(lambda: m.rhs_jacobian(x, p), number=3, repeat=3)) / 3
-            from autobal.runtime.simulate import integrate_phase, grid_step
+            from autobal.runtime.engine.simulate import integrate_phase, grid_step
             t = time.perf_counter()
             _, xs, n_rhs, n_jac = integrate_phase(m, p, x, 0.0, 0.1, grid_step(15000.0, 40), rtol=1e-6)
             t_sim = time.perf_counter() - t
@@ -947,17 +947,18 @@ def main(argv=None) -> int:
         "region2": lambda: region2_timings(2 if args.quick else 3),
         "design": lambda: design_timings(2 if args.quick else 3),
     }
+    from ...files import atomic_write
+
     for name in sections:
         print(f"bench: {name} ...", file=sys.stderr)
         t = time.perf_counter()
         r[name] = steps[name]()
         r["dates"][name] = time.strftime("%Y-%m-%d")
         print(f"bench: {name} done in {time.perf_counter() - t:.0f} s", file=sys.stderr)
+        # after every section, so that a failing section keeps the ones before it
+        atomic_write(Path(args.out).with_suffix(".json"), json.dumps(r, indent=1, default=float) + "\n")
     text = render(r)
-    from ...files import atomic_write
-
     atomic_write(Path(args.out), text + "\n")
-    atomic_write(Path(args.out).with_suffix(".json"), json.dumps(r, indent=1, default=float) + "\n")
     print(text)
     return 0
 
