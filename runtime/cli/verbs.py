@@ -236,6 +236,8 @@ def cmd_simulate(args) -> int:
             x0, start = sim.initial_state(cfg, rpm, balls)
     except analysis.EquilibriumFailure as e:
         raise NumericalFailure(str(e), {"phases": [], "converged": False}) from None
+    if args.integrator == "lsoda":  # --speed-profile and --drive included (they run on LSODA only)
+        import scipy.integrate  # noqa: F401  imported where LSODA runs; here, so wall_time_s is the run's alone
     t0 = time.perf_counter()
     bar = not args.json or sys.stderr.isatty()
     try:

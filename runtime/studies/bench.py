@@ -891,8 +891,9 @@ def render(r: dict) -> str:
                    f"**{_s(g['orbit_7500_direct'])} s** ({g['orbit_7500']['median'] / g['orbit_7500_direct']['median']:.2f}x "
                    f"against LSODA's augmented system); T = {g['orbit_7500_direct_period'] * 1e3:.3f} ms, largest multiplier "
                    f"{g['orbit_7500_direct_max_multiplier']:.1f}, trivial within {g['orbit_7500_direct_trivial']:.1e}. "
-                   "Shooting keeps LSODA (dynamics.SHOOTING_METHOD): CVODES back-substitutes each of the 58 tangents "
-                   "separately in every Newton iteration, LSODA's block-banded solve takes them together."]
+                   "Shooting keeps LSODA (dynamics.SHOOTING_METHOD): CVODES back-substitutes each tangent separately "
+                   "in every Newton iteration and does its vector work tangent by tangent, where LSODA's block-banded "
+                   "solve takes them together (docs/integrators.md)."]
                   if "orbit_7500_direct" in g else []),
                 f"- basins at 7500 rpm, {g['basin_points']} of the 24 x 24 starts (3 s settle + 1 s window each): "
                 f"serial {_s(g['basin_serial'])} s = **{g['basin_per_second_serial']:.2f} points/s**; process pool "
