@@ -7,6 +7,7 @@ installs them and a missing driver must fail.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import subprocess
 import sys
@@ -95,6 +96,60 @@ def test_idas_newton_matrix_is_the_sparse_assembly_of_the_compiled_blocks():
     assert np.max(np.abs(fd - got)) < 1e-5 * np.max(np.abs(got))
 
 
+class _FakeFunction:
+    """A CasADi C API (<name>, <name>_work, <name>_sparsity_out) in Python, with given sparse constant
+    outputs: lets the driver's assembly meet patterns the model does not have."""
+
+    _FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.POINTER(ctypes.c_double)),
+                           ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int)
+    _WORK = ctypes.CFUNCTYPE(ctypes.c_int, *[ctypes.POINTER(ctypes.c_longlong)] * 4)
+    _SP = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_longlong)
+
+    def __init__(self, n_in: int, outputs: list[np.ndarray]):
+        self.outputs = outputs
+        self.patterns = []
+        for A in outputs:  # compressed column, CasADi's layout [nrow, ncol, colind..., row...]
+            cols = [np.flatnonzero(A[:, j]) for j in range(A.shape[1])]
+            colind = np.cumsum([0] + [len(c) for c in cols])
+            self.patterns.append((ctypes.c_longlong * (3 + A.shape[1] + colind[-1]))(
+                *A.shape, *colind, *np.concatenate(cols)))
+        self.values = [np.concatenate([A[np.flatnonzero(A[:, j]), j] for j in range(A.shape[1])]) for A in outputs]
+        self.n_in = n_in
+        self.c = (self._FN(self._call), self._WORK(self._work), self._SP(self._sparsity))
+        self.addresses = tuple(ctypes.cast(f, ctypes.c_void_p).value for f in self.c)
+
+    def _call(self, arg, res, iw, w, mem):
+        for i, v in enumerate(self.values):
+            for k, x in enumerate(v):
+                res[i][k] = x
+        return 0
+
+    def _work(self, n_arg, n_res, n_iw, n_w):
+        n_arg[0], n_res[0], n_iw[0], n_w[0] = self.n_in, len(self.outputs), 0, 0
+        return 0
+
+    def _sparsity(self, i):
+        return ctypes.addressof(self.patterns[i])
+
+
+def test_newton_matrix_takes_the_union_of_the_damping_and_mass_patterns():
+    """Rows that only dE/dq_d has, rows that only M has, shared rows (summed) and an empty column:
+    the model's own dE/dq_d and M happen to share one pattern, so the test builds these by hand."""
+    nq, cj = 4, 7.0
+    dq = np.array([[1., 0, 0, 2], [0, 3, 0, 0], [0, 0, 0, 0], [4, 0, 0, 5]])
+    dqd = np.array([[1., 0, 0, 0], [2, 0, 0, 6], [0, 0, 0, 0], [0, 3, 0, 0]])
+    M = np.array([[5., 0, 0, 0], [0, 0, 0, 1], [3, 0, 0, 0], [0, 0, 0, 2]])  # column 2 empty in all three
+    R, Mf = _FakeFunction(4, [dq, dqd]), _FakeFunction(2, [M])
+
+    class Model:  # what direct.idas_newton_matrix reads of a model
+        n_dof, n_state = nq, 2 * nq
+        functions = {"residual_jacobian": R, "mass_matrix": Mf}
+
+    got = direct.idas_newton_matrix(Model, np.zeros(1), np.zeros(2 * nq), np.zeros(2 * nq), cj)
+    want = np.block([[cj * np.eye(nq), -np.eye(nq)], [dq, dqd + cj * M]])
+    assert np.array_equal(got, want)
+
+
 def test_outputs_on_grid_equal_the_per_point_outputs_and_casadis(transient):
     cfg, runs = transient
     ph = runs["idas-direct"][-1]
@@ -171,6 +226,38 @@ def test_progress_moves_during_a_phase_and_ctrl_c_stops_it_in_c(step):
         step(model, p, x0, 0.0, 10.0, sim.grid_step(RPM, 40), 1e-10, progress=interrupt)  # minutes if not stopped
 
 
+def test_sigint_during_a_phase_in_c_raises_keyboard_interrupt_promptly():
+    """The interrupt handler's KeyboardInterrupt fires as the driver's callback is entered (reported
+    by ctypes as unraisable): it must stop the run in C and come back as KeyboardInterrupt."""
+    import signal
+    import threading
+
+    cfg = defaults().replace(blades__missing=[3])
+    model, p, x0 = _state(cfg)
+    seen = []
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
+    try:
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            # 100 s at rtol 1e-10 takes minutes; stopped, it returns after about 0.5 s
+            direct.integrate_phase_idas(model, p, x0, 0.0, 100.0, sim.grid_step(RPM, 40), 1e-10, progress=seen.append)
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGINT, previous)
+    assert seen and sum(seen) < 100.0  # it ran, in C, and stopped before its end
+
+
+def test_flow_refuses_an_unknown_method():
+    cfg = defaults().replace(blades__missing=[3])
+    model, p, x0 = _state(cfg)
+    vf = dyn.VectorField(lambda x: model.rhs(x, p), lambda x: model.rhs_jacobian(x, p), model.n_state)
+    with pytest.raises(ValueError, match="method"):
+        dyn.flow(vf, x0, np.array([0.0, 1e-4]), method="direct")  # not a compiled model's field
+    with pytest.raises(ValueError, match="method"):
+        dyn.flow(vf, x0, np.array([0.0, 1e-4]), method="lsodar")
+
+
 def test_a_failed_phase_raises_with_the_time_reached():
     cfg = defaults().replace(blades__missing=[3])
     model, p, x0 = _state(cfg)
@@ -179,6 +266,11 @@ def test_a_failed_phase_raises_with_the_time_reached():
     assert 0.0 < e.value.t_reached < 0.01
     with pytest.raises(IntegrationError, match="IDAS failed near t"):
         direct.integrate_phase_idas(model, p, x0, 0.0, 0.01, 1e-3, 1e-8, options={"max_steps": 5})
+    # the failure's own message, not one from collecting the statistics afterwards (Adams has no
+    # linear solver, whose getters fail)
+    with pytest.raises(IntegrationError, match="mxstep") as e:
+        direct.integrate_phase(model, p, x0, 0.0, 0.01, 1e-3, 1e-8, options={"method": "adams", "max_steps": 5})
+    assert "Linear solver" not in str(e.value)
     with pytest.raises(ValueError, match="unknown direct-integrator options"):
         direct.integrate_phase(model, p, x0, 0.0, 0.01, 1e-3, 1e-8, options={"order": 5})
 

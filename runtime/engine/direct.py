@@ -41,8 +41,9 @@ from .tolerances import phase_grid, state_scale
 
 #: Settings of both integrators.  BDF capped at order 3 as in ``sundials.DEFAULT_OPTIONS`` (the
 #: blades' lightly damped modes sit near the imaginary axis, outside BDF-4/5's stability wedges).
-#: "method": "adams" (CVODES only) is Adams-Moulton with fixed-point iteration, no Jacobian: on the
-#: Table 3 run it took 2x BDF-3's steps (111173 against 64632) and more time (measured 2026-12-15).
+#: "method": "adams" (CVODES only; order up to 12 unless "max_order" is given) is Adams-Moulton with
+#: fixed-point iteration, no Jacobian: on the Table 3 run it took 2x BDF-3's steps (111173 against
+#: 64632) and more time (measured 2026-12-15).
 DEFAULT_OPTIONS = {"method": "bdf", "max_order": 3, "max_steps": 10_000_000, "max_step": 0.0}
 
 _D, _P = ctypes.c_double, ctypes.POINTER(ctypes.c_double)
@@ -72,7 +73,7 @@ def driver() -> ctypes.CDLL:
                                f"apt-get install libsundials-dev); the compiler said: {why.strip()[:200]}") from None
         try:
             lib = ctypes.CDLL(str(cache.private_library(out, DRIVER_LIBRARY)))
-        except OSError as e:
+        except (OSError, cache.ArtifactCorrupt) as e:  # will not load, or changed since it was checked
             lib, why = None, f"the SUNDIALS driver will not load ({str(e).splitlines()[0][:200]})"
         else:
             why = None if lib.ab_sundials_matches() else "the SUNDIALS installed is not the one the driver was built with"
@@ -91,7 +92,7 @@ def driver() -> ctypes.CDLL:
     lib.ab_idas_matrix.restype = ctypes.c_int
     lib.ab_idas_matrix.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, _P]
     lib.ab_outputs.restype = ctypes.c_int
-    lib.ab_outputs.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, _V, _V, _V, ctypes.c_int, _P]
+    lib.ab_outputs.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, _V, _V, _V, ctypes.c_int, _P, ctypes.c_long]
     _LOADED[source_key] = lib
     return lib
 
@@ -118,7 +119,10 @@ def _addresses(model, name: str):
 
 
 def _options(options) -> dict:
-    opts = dict(DEFAULT_OPTIONS, **(options or {}))
+    options = dict(options or {})
+    if options.get("method") == "adams":
+        options.setdefault("max_order", 12)  # Adams' own maximum (the BDF cap of 3 does not apply)
+    opts = dict(DEFAULT_OPTIONS, **options)
     unknown = set(opts) - set(DEFAULT_OPTIONS)
     if unknown:
         raise ValueError(f"unknown direct-integrator options {sorted(unknown)}; known: {sorted(DEFAULT_OPTIONS)}")
@@ -155,9 +159,11 @@ class _Watch:
         previous = sys.unraisablehook
 
         def hook(u):
-            if u.object is self and self.error is None:
-                self.error = u.exc_value
-            elif u.object is not self:
+            # Python 3.11-3.12 name the callback in u.object; 3.13 passes None and names it in err_msg
+            ours = u.object is self or (u.object is None and repr(self) in (u.err_msg or ""))
+            if ours:
+                self.error = self.error or u.exc_value
+            else:
                 previous(u)
 
         sys.unraisablehook = hook
@@ -173,12 +179,14 @@ class _Watch:
             self.progress(t1 - self.t)
 
 
+_STATS = ("steps", "f_evaluations", "jacobians", "linear_setups", "error_test_failures", "nonlinear_iterations",
+          "nonlinear_failures", "sensitivity_f_evaluations")
+
+
 def _stats(raw: np.ndarray, seconds: float) -> Stats:
-    keys = ("steps", "f_evaluations", "jacobians", "linear_setups", "error_test_failures", "nonlinear_iterations",
-            "nonlinear_failures", "sensitivity_f_evaluations")
     st = Stats(n_rhs=int(raw[2]), n_jac=int(raw[3]), n_steps=int(raw[1]), n_lin_setups=int(raw[4]),
                seconds_inside=seconds)
-    st.raw = {k: int(v) for k, v in zip(keys, raw[1:])}
+    st.raw = {k: int(v) for k, v in zip(_STATS, raw[1:])}
     return st
 
 
@@ -194,8 +202,8 @@ def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, 
     None, Stats).  ``tangents`` (2N, k): initial tangent vectors, each in the state's magnitudes,
     integrated as forward sensitivities S' = (df/dx) S.
 
-    By default the tangents stay out of the error test, so x is bit for bit that of the run
-    without them (shooting compares residuals of both kinds of run in its line search: an error
+    By default the tangents stay out of the error test, so x is that of the run without them (bit
+    for bit unless the sensitivities' corrector fails and shortens a step) (shooting compares residuals of both kinds of run in its line search: an error
     test on the tangents changes the steps, and so x, by about the tolerance, which at 1e-10 and a
     multiplier of 19 stalled Newton at a scaled residual of 4e-7).  ``options``: ``DEFAULT_OPTIONS``
     ("method": "bdf" with Newton on the compiled Jacobian, or "adams" with fixed-point iteration).
@@ -287,6 +295,6 @@ def outputs_on_grid(model, p, xs) -> tuple[np.ndarray, np.ndarray]:
     p = np.ascontiguousarray(p, dtype=float)
     n_tips = len(model.structure.present)
     out = np.empty(len(xs) * (1 + n_tips))
-    if lib.ab_outputs(model.n_state, len(xs), _ptr(xs), _ptr(p), *_addresses(model, "outputs"), 2, _ptr(out)):
+    if lib.ab_outputs(model.n_state, len(xs), _ptr(xs), _ptr(p), *_addresses(model, "outputs"), 2, _ptr(out), out.size):
         raise IntegrationError("the compiled outputs failed on the grid", t_reached=0.0)
     return out[:len(xs)].reshape(-1, 1).copy(), out[len(xs):].reshape(len(xs), n_tips)

@@ -114,6 +114,8 @@ def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None, m
     order 5, the tangents as forward sensitivities left out of the error test, so that x is the
     same with or without them; the same tolerances).
     """
+    if method not in ("lsoda", "direct") or (method == "direct" and vf.compiled is None):
+        raise ValueError(f"flow: method must be 'lsoda', or 'direct' on a compiled model's field, not {method!r}")
     x0 = np.asarray(x0, float)
     n = vf.n
     sc = vf.scales

@@ -154,10 +154,9 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
         if profile is not None:
             raise ValueError(f"a speed profile runs on LSODA only (the speed is a function of time in Python), "
                              f"not on {integrator}")
-        from . import sundials
-        if integrator.endswith("-direct"):
-            from . import direct
+        from . import direct, sundials
 
+        if integrator.endswith("-direct"):
             direct.driver()  # SettingError now, before any phase, if SUNDIALS is missing
     events = sorted(events, key=lambda e: e.time)
     dt = grid_step(profile.max_rpm(t_end) if profile is not None else rpm, points_per_rev)
@@ -173,8 +172,7 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
             p_at = profile.apply(p, names.index("Omega"), names.index("Omega_dot"))
         if t1 > t0 and integrator != "lsoda":
             step = {"cvodes": sundials.integrate_phase, "idas": sundials.integrate_phase_idas,
-                    "cvodes-direct": direct.integrate_phase if integrator == "cvodes-direct" else None,
-                    "idas-direct": direct.integrate_phase_idas if integrator == "idas-direct" else None}[integrator]
+                    "cvodes-direct": direct.integrate_phase, "idas-direct": direct.integrate_phase_idas}[integrator]
             t, xs, n_rhs, n_jac, stats = step(model, p, x, t0, t1, dt, rtol, progress=progress)
         elif t1 > t0:
             t, xs, n_rhs, n_jac = integrate_phase(model, p, x, t0, t1, dt, rtol, progress=progress, p_at=p_at,

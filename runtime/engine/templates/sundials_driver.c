@@ -12,7 +12,7 @@
  *              the error test or not (not: the steps, so x, are those of the run without them).
  *   ab_idas:   F(y, y') = [q' - q_d; E(q, q_d, q_d')] = 0 with y = [q; q_d]; the Newton matrix
  *              dF/dy + cj dF/dy' = [cj I, -I; dE/dq, dE/dq_d + cj M] is assembled sparse from the
- *              compiled dE/dq, dE/dq_d and M and factored by KLU (no fill on the block-arrow).
+ *              compiled dE/dq, dE/dq_d and M and factored by KLU (little fill on the block-arrow).
  *
  * Return value: 0 on success, else the SUNDIALS flag (< 0), -1000 for a bad argument or -2000 when
  * the progress callback asked to stop; stats[0] is then the time reached and msg holds the
@@ -35,12 +35,17 @@
 #include <sunmatrix/sunmatrix_sparse.h>
 #include <sunnonlinsol/sunnonlinsol_fixedpoint.h>
 
+#if SUNDIALS_VERSION_MAJOR != 6
+#error "autobal's driver needs SUNDIALS 6.x (7.x changed the error handler and context API)"
+#endif
+
 typedef long long ci; /* casadi_int of the generated code */
 typedef int (*cfun_t)(const double **arg, double **res, ci *iw, double *w, int mem);
 typedef int (*work_t)(ci *n_arg, ci *n_res, ci *n_iw, ci *n_w);
 typedef const ci *(*sparsity_t)(ci i);
-/* Called with the time reached, at most every PROGRESS_S of wall time; nonzero stops the run (the
- * caller's way to honour Ctrl-C and to move a progress bar while a long phase runs in C). */
+/* Called with the time reached, at output grid points at most every PROGRESS_S of wall time; nonzero
+ * stops the run (the caller's way to honour Ctrl-C and to move a progress bar while a long phase
+ * runs in C). */
 typedef int (*progress_t)(double t);
 #define PROGRESS_S 0.1
 #define INTERRUPTED -2000
@@ -119,6 +124,11 @@ static int fun_init(ab_fun *f, void *fn, void *work, void *sparsity_out, int n_o
 
 static int fun_call(ab_fun *f) { return f->fn(f->arg, f->res, f->iw, f->w, 0); }
 
+/* output i is a dense column of n entries (written straight into an N_Vector) */
+static int dense_vector(const ab_fun *f, int i, ci n) {
+  return f->nrow[i] == n && f->ncol[i] == 1 && f->nnz[i] == n;
+}
+
 static int all_finite(const double *v, ci n) {
   for (ci i = 0; i < n; i++)
     if (!isfinite(v[i])) return 0;
@@ -145,7 +155,7 @@ static void on_error(int code, const char *module, const char *function, char *t
 
 /* ---- CVODES ------------------------------------------------------------------------------ */
 
-static int cv_rhs(realtype t, N_Vector y, N_Vector ydot, void *user) {
+static int cv_rhs(sunrealtype t, N_Vector y, N_Vector ydot, void *user) {
   ab_data *d = user;
   (void)t;
   d->f.arg[0] = N_VGetArrayPointer(y);
@@ -155,7 +165,7 @@ static int cv_rhs(realtype t, N_Vector y, N_Vector ydot, void *user) {
   return all_finite(N_VGetArrayPointer(ydot), d->n) ? 0 : 1; /* recoverable: CVODES retries smaller */
 }
 
-static int cv_jac(realtype t, N_Vector y, N_Vector fy, SUNMatrix J, void *user, N_Vector t1, N_Vector t2,
+static int cv_jac(sunrealtype t, N_Vector y, N_Vector fy, SUNMatrix J, void *user, N_Vector t1, N_Vector t2,
                   N_Vector t3) {
   ab_data *d = user;
   (void)t; (void)fy; (void)t1; (void)t2; (void)t3;
@@ -172,7 +182,7 @@ static int cv_jac(realtype t, N_Vector y, N_Vector fy, SUNMatrix J, void *user, 
 
 /* S_i' = (df/dx) S_i, df/dx at y: one compiled Jacobian per call, products over its nonzeros
  * (measured faster than a dense scatter and column axpys at 26 DOF) */
-static int cv_sens(int ns, realtype t, N_Vector y, N_Vector ydot, N_Vector *yS, N_Vector *ySdot, void *user,
+static int cv_sens(int ns, sunrealtype t, N_Vector y, N_Vector ydot, N_Vector *yS, N_Vector *ySdot, void *user,
                    N_Vector t1, N_Vector t2) {
   ab_data *d = user;
   (void)t; (void)ydot; (void)t1; (void)t2;
@@ -215,7 +225,7 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
   SUNLinearSolver LS = NULL;
   SUNNonlinearSolver NLS = NULL, NLS_sens = NULL;
   void *mem = NULL;
-  if (n <= 0 || n_grid < 1 || fun_init(&d.f, f, f_work, f_sp, 1) ||
+  if (n <= 0 || n_grid < 1 || fun_init(&d.f, f, f_work, f_sp, 1) || !dense_vector(&d.f, 0, n) ||
       fun_init(&d.jac, jac, jac_work, jac_sp, 1) || d.jac.nrow[0] != n || d.jac.ncol[0] != n) {
     if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
     goto done;
@@ -262,7 +272,7 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
   }
   double last = wall_now();
   for (int k = 0; k < n_grid; k++) {
-    realtype t;
+    sunrealtype t;
     flag = CVode(mem, grid[k], y, &t, CV_NORMAL);
     stats[0] = t;
     if (flag < 0) goto done;
@@ -270,18 +280,21 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
     if ((flag = tick((progress_t)progress, &last, t))) goto done;
   }
   if (n_sens > 0) {
-    realtype t;
+    sunrealtype t;
     if ((flag = CVodeGetSens(mem, &t, yS))) goto done;
     for (int i = 0; i < n_sens; i++) memcpy(s_out + (size_t)i * n, N_VGetArrayPointer(yS[i]), (size_t)n * sizeof(double));
   }
   flag = 0;
 done:
+  d.msg_len = 0; /* the getters below must not overwrite the failure's message */
   if (mem) {
     long v[8] = {0};
     CVodeGetNumSteps(mem, &v[0]);
     CVodeGetNumRhsEvals(mem, &v[1]);
-    CVodeGetNumJacEvals(mem, &v[2]);
-    CVodeGetNumLinSolvSetups(mem, &v[3]);
+    if (!adams) { /* no linear solver with fixed-point iteration */
+      CVodeGetNumJacEvals(mem, &v[2]);
+      CVodeGetNumLinSolvSetups(mem, &v[3]);
+    }
     CVodeGetNumErrTestFails(mem, &v[4]);
     CVodeGetNumNonlinSolvIters(mem, &v[5]);
     CVodeGetNumNonlinSolvConvFails(mem, &v[6]);
@@ -305,7 +318,7 @@ done:
 
 /* ---- IDAS --------------------------------------------------------------------------------- */
 
-static int ida_res(realtype t, N_Vector yy, N_Vector yp, N_Vector rr, void *user) {
+static int ida_res(sunrealtype t, N_Vector yy, N_Vector yp, N_Vector rr, void *user) {
   ab_data *d = user;
   (void)t;
   ci nq = d->nq;
@@ -376,6 +389,13 @@ static int ida_pattern(ab_data *d) {
   return 0;
 }
 
+/* dE/dq, dE/dq_d and M are N x N */
+static int blocks_square(const ab_data *d) {
+  ci nq = d->nq;
+  return d->rjac.nrow[0] == nq && d->rjac.ncol[0] == nq && d->rjac.nrow[1] == nq && d->rjac.ncol[1] == nq &&
+         d->mass.nrow[0] == nq && d->mass.ncol[0] == nq;
+}
+
 static void ida_data_free(ab_data *d) {
   free(d->colptr); free(d->rowval); free(d->dst_q); free(d->dst_qd); free(d->dst_m); free(d->dst_cj);
   fun_free(&d->res); /* a no-op when not initialised (zeroed) */
@@ -383,7 +403,7 @@ static void ida_data_free(ab_data *d) {
   fun_free(&d->mass);
 }
 
-static int ida_jac(realtype t, realtype cj, N_Vector yy, N_Vector yp, N_Vector rr, SUNMatrix J, void *user,
+static int ida_jac(sunrealtype t, sunrealtype cj, N_Vector yy, N_Vector yp, N_Vector rr, SUNMatrix J, void *user,
                    N_Vector t1, N_Vector t2, N_Vector t3) {
   ab_data *d = user;
   (void)t; (void)rr; (void)t1; (void)t2; (void)t3;
@@ -428,9 +448,9 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
   SUNMatrix A = NULL;
   SUNLinearSolver LS = NULL;
   void *mem = NULL;
-  if (nq <= 0 || n_grid < 1 || fun_init(&d.res, res, res_work, res_sp, 1) ||
+  if (nq <= 0 || n_grid < 1 || fun_init(&d.res, res, res_work, res_sp, 1) || !dense_vector(&d.res, 0, nq) ||
       fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) || fun_init(&d.mass, mass, mass_work, mass_sp, 1) ||
-      d.rjac.nrow[0] != nq || d.rjac.ncol[1] != nq || d.mass.nrow[0] != nq || ida_pattern(&d)) {
+      !blocks_square(&d) || ida_pattern(&d)) {
     if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
     goto done;
   }
@@ -455,7 +475,7 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
     goto done;
   double last = wall_now();
   for (int k = 0; k < n_grid; k++) {
-    realtype t;
+    sunrealtype t;
     flag = IDASolve(mem, grid[k], &t, y, yp, IDA_NORMAL);
     stats[0] = t;
     if (flag < 0) goto done;
@@ -464,6 +484,7 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
   }
   flag = 0;
 done:
+  d.msg_len = 0; /* the getters below must not overwrite the failure's message */
   if (mem) {
     long v[8] = {0};
     IDAGetNumSteps(mem, &v[0]);
@@ -500,7 +521,7 @@ int ab_idas_matrix(int nq, const double *p, void *rjac, void *rjac_work, void *r
   SUNMatrix A = NULL;
   N_Vector y = NULL, yp = NULL;
   if (nq <= 0 || fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) || fun_init(&d.mass, mass, mass_work, mass_sp, 1) ||
-      ida_pattern(&d) || SUNContext_Create(NULL, &ctx))
+      !blocks_square(&d) || ida_pattern(&d) || SUNContext_Create(NULL, &ctx))
     goto done;
   A = SUNSparseMatrix(d.n, d.n, d.nnz, CSC_MAT, ctx);
   y = N_VNew_Serial(d.n, ctx);
@@ -532,12 +553,15 @@ done:
 /* Each output of fn(x, p) at each of the n_points states xs (row-major, n each), densely, output
  * after output: out holds n_points x (nrow x ncol) values of output 0, then of output 1, ... */
 int ab_outputs(int n, int n_points, const double *xs, const double *p, void *fn, void *work, void *sp, int n_out,
-               double *out) {
+               double *out, long out_len) {
   ab_fun f;
+  memset(&f, 0, sizeof f);
   if (n_out < 1 || n_out > 3 || fun_init(&f, fn, work, sp, n_out)) { fun_free(&f); return -1000; }
   int flag = 0;
   double *o = out;
-  ci offset[3] = {0};
+  ci offset[3] = {0}, total = 0;
+  for (int i = 0; i < n_out; i++) total += (ci)n_points * f.nrow[i] * f.ncol[i];
+  if (total != out_len) { fun_free(&f); return -1000; } /* the caller's buffer is not this function's outputs */
   for (int i = 1; i < n_out; i++) offset[i] = offset[i - 1] + (ci)n_points * f.nrow[i - 1] * f.ncol[i - 1];
   f.arg[1] = p;
   for (int k = 0; k < n_points && !flag; k++) {
