@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import sys
 import time
 from importlib import resources
@@ -54,10 +55,16 @@ _INTERRUPTED = -2000
 _LOADED: dict[str, ctypes.CDLL] = {}  # hash of the driver's C -> this process's loaded driver
 
 
+@functools.lru_cache(maxsize=1)
+def _driver_source() -> tuple[bytes, str]:
+    """(the driver's C, its hash), read once per process: ``driver`` runs for every phase."""
+    c_bytes = resources.files("autobal.runtime.engine.templates").joinpath(DRIVER_SOURCE).read_bytes()
+    return c_bytes, keys.sha256_bytes(c_bytes)
+
+
 def driver() -> ctypes.CDLL:
     """The compiled driver (built on first use, then from the cache); ``SettingError`` without SUNDIALS."""
-    c_bytes = resources.files("autobal.runtime.engine.templates").joinpath(DRIVER_SOURCE).read_bytes()
-    source_key = keys.sha256_bytes(c_bytes)
+    c_bytes, source_key = _driver_source()
     loaded = _LOADED.get(source_key)
     if loaded is not None:
         return loaded
@@ -196,6 +203,23 @@ def _fail(which: str, flag: int, raw: np.ndarray, msg, t0: float, t1: float):
                             t_reached=float(raw[0]))
 
 
+def _run(which: str, call, t0: float, t1: float, progress, out: np.ndarray) -> Stats:
+    """One integration in the driver: ``call(callback, raw, msg)`` returns its flag; the time inside,
+    the progress and Ctrl-C callback (``_Watch``), the counters and a failure's ``IntegrationError``
+    (also when ``out``, what it wrote, is not finite) are handled here for both integrators."""
+    raw = np.zeros(9)
+    msg = ctypes.create_string_buffer(_MSG)
+    watch = _Watch(progress, t0)
+    ti = time.perf_counter()
+    with watch.running():
+        flag = call(watch.c, _ptr(raw), msg)
+    st = _stats(raw, time.perf_counter() - ti)
+    watch.finish(flag, t1)
+    if flag != 0 or not np.all(np.isfinite(out)):
+        raise _fail(which, flag, raw, msg, t0, t1)
+    return st
+
+
 def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, tangents=None,
            tangents_in_error_test: bool = False, progress=None):
     """One call of the driver's CVODES: (x on ``grid`` (len(grid), 2N), S at grid[-1] (2N, k) or
@@ -203,9 +227,10 @@ def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, 
     integrated as forward sensitivities S' = (df/dx) S.
 
     By default the tangents stay out of the error test, so x is that of the run without them (bit
-    for bit unless the sensitivities' corrector fails and shortens a step) (shooting compares residuals of both kinds of run in its line search: an error
-    test on the tangents changes the steps, and so x, by about the tolerance, which at 1e-10 and a
-    multiplier of 19 stalled Newton at a scaled residual of 4e-7).  ``options``: ``DEFAULT_OPTIONS``
+    for bit unless the sensitivities' corrector fails and shortens a step).  Shooting compares
+    residuals of both kinds of run in its line search: an error test on the tangents changes the
+    steps, and so x, by about the tolerance, which at 1e-10 and a multiplier of 19 stalled Newton at
+    a scaled residual of 4e-7.  ``options``: ``DEFAULT_OPTIONS``
     ("method": "bdf" with Newton on the compiled Jacobian, or "adams" with fixed-point iteration).
     ``progress(dt)`` is called with the simulated time advanced, during the run."""
     lib = driver()
@@ -221,19 +246,11 @@ def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, 
     s0 = np.ascontiguousarray(np.asarray(tangents, dtype=float).reshape(n, -1).T) if k else np.zeros(1)
     xs = np.empty((len(grid), n))
     s_out = np.empty((k, n)) if k else np.zeros(1)
-    raw = np.zeros(9)
-    msg = ctypes.create_string_buffer(_MSG)
-    watch = _Watch(progress, t0)
-    ti = time.perf_counter()
-    with watch.running():
-        flag = lib.ab_cvodes(n, _ptr(p), *_addresses(model, "rhs"), *_addresses(model, "rhs_jacobian"), float(t0),
-                             len(grid), _ptr(grid), _ptr(x0), float(rtol), _ptr(atol), int(opts["method"] == "adams"),
-                             int(opts["max_order"]), int(opts["max_steps"]), float(opts["max_step"]), k,
-                             int(tangents_in_error_test), _ptr(s0), _ptr(xs), _ptr(s_out), _ptr(raw), watch.c, msg, _MSG)
-    st = _stats(raw, time.perf_counter() - ti)
-    watch.finish(flag, float(grid[-1]))
-    if flag != 0 or not np.all(np.isfinite(xs)):
-        raise _fail("CVODES", flag, raw, msg, t0, float(grid[-1]))
+    st = _run("CVODES", lambda cb, raw, msg: lib.ab_cvodes(
+        n, _ptr(p), *_addresses(model, "rhs"), *_addresses(model, "rhs_jacobian"), float(t0), len(grid), _ptr(grid),
+        _ptr(x0), float(rtol), _ptr(atol), int(opts["method"] == "adams"), int(opts["max_order"]),
+        int(opts["max_steps"]), float(opts["max_step"]), k, int(tangents_in_error_test), _ptr(s0), _ptr(xs),
+        _ptr(s_out), raw, cb, msg, _MSG), t0, float(grid[-1]), progress, xs)
     return xs, (s_out.T.copy() if k else None), st
 
 
@@ -257,19 +274,11 @@ def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, prog
     atol = np.ascontiguousarray(rtol * state_scale(model.coordinates), dtype=float)
     grid = np.ascontiguousarray(t[1:])
     ys = np.empty((len(grid), n))
-    raw = np.zeros(9)
-    msg = ctypes.create_string_buffer(_MSG)
-    watch = _Watch(progress, t0)
-    ti = time.perf_counter()
-    with watch.running():
-        flag = lib.ab_idas(nq, _ptr(p), *_addresses(model, "dynamic_residual"), *_addresses(model, "residual_jacobian"),
-                           *_addresses(model, "mass_matrix"), float(t0), len(grid), _ptr(grid), _ptr(x0), _ptr(yp0),
-                           float(rtol), _ptr(atol), int(opts["max_order"]), int(opts["max_steps"]), float(opts["max_step"]),
-                           _ptr(ys), _ptr(raw), watch.c, msg, _MSG)
-    st = _stats(raw, time.perf_counter() - ti)
-    watch.finish(flag, t1)
-    if flag != 0 or not np.all(np.isfinite(ys)):
-        raise _fail("IDAS", flag, raw, msg, t0, t1)
+    st = _run("IDAS", lambda cb, raw, msg: lib.ab_idas(
+        nq, _ptr(p), *_addresses(model, "dynamic_residual"), *_addresses(model, "residual_jacobian"),
+        *_addresses(model, "mass_matrix"), float(t0), len(grid), _ptr(grid), _ptr(x0), _ptr(yp0), float(rtol),
+        _ptr(atol), int(opts["max_order"]), int(opts["max_steps"]), float(opts["max_step"]), _ptr(ys), raw, cb, msg,
+        _MSG), t0, t1, progress, ys)
     return t, np.vstack([x0[None, :], ys]), st.n_rhs, st.n_jac, st
 
 

@@ -132,6 +132,15 @@ def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, atol=None, progress=Non
 INTEGRATORS = ("lsoda", "cvodes", "idas", "cvodes-direct", "idas-direct")
 
 
+def sundials_phase(integrator: str):
+    """The phase function of a SUNDIALS integrator of ``INTEGRATORS`` (all but "lsoda"): called as
+    ``integrate_phase``, it returns (t, x, n_rhs, n_jac, Stats)."""
+    from . import direct, sundials
+
+    return {"cvodes": sundials.integrate_phase, "idas": sundials.integrate_phase_idas,
+            "cvodes-direct": direct.integrate_phase, "idas-direct": direct.integrate_phase_idas}[integrator]
+
+
 def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event], rpm: float,
              points_per_rev: int = 40, rtol: float = 1e-8, progress=None, integrator: str = "lsoda",
              profile=None) -> list[Phase]:
@@ -171,9 +180,7 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
             names = model.parameter_names
             p_at = profile.apply(p, names.index("Omega"), names.index("Omega_dot"))
         if t1 > t0 and integrator != "lsoda":
-            step = {"cvodes": sundials.integrate_phase, "idas": sundials.integrate_phase_idas,
-                    "cvodes-direct": direct.integrate_phase, "idas-direct": direct.integrate_phase_idas}[integrator]
-            t, xs, n_rhs, n_jac, stats = step(model, p, x, t0, t1, dt, rtol, progress=progress)
+            t, xs, n_rhs, n_jac, stats = sundials_phase(integrator)(model, p, x, t0, t1, dt, rtol, progress=progress)
         elif t1 > t0:
             t, xs, n_rhs, n_jac = integrate_phase(model, p, x, t0, t1, dt, rtol, progress=progress, p_at=p_at,
                                                   tcrit=profile.breaks if profile is not None else None)

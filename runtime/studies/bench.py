@@ -486,12 +486,11 @@ def step_costs(blades=(8, 16, 32, 64), n_modes: int = 5, t_end: float = 0.01, lo
 
     from ...structure import Structure
     from ..engine import simulate as sim
-    from ..engine import direct, sundials
     from ..engine.config import defaults
     from ..engine.loader import load_model as load
 
     rows = []
-    methods = ("lsoda", "cvodes", "idas", "cvodes-direct", "idas-direct")
+    methods = sim.INTEGRATORS  # LSODA first
     for nb in blades:
         st = Structure(n_blades=nb, n_modes=n_modes, missing=(1,), n_balls=2, form="exact")
         m = load(st)
@@ -509,10 +508,9 @@ def step_costs(blades=(8, 16, 32, 64), n_modes: int = 5, t_end: float = 0.01, lo
             w = time.perf_counter() - tt
             row["lsoda"] = {"wall": w, "steps": int(info["nst"][-1]), "n_rhs": int(info["nfe"][-1]), "n_jac": int(info["nje"][-1])}
             samples["lsoda"].append(w / max(1, row["lsoda"]["steps"]))
-            for name, fn in (("cvodes", sundials.integrate_phase), ("idas", sundials.integrate_phase_idas),
-                             ("cvodes-direct", direct.integrate_phase), ("idas-direct", direct.integrate_phase_idas)):
+            for name in methods[1:]:
                 tt = time.perf_counter()
-                _, _, nr, nj, stt = fn(m, p, x, 0.0, t_end, dt, 1e-6)
+                _, _, nr, nj, stt = sim.sundials_phase(name)(m, p, x, 0.0, t_end, dt, 1e-6)
                 w = time.perf_counter() - tt
                 row[name] = {"wall": w, "steps": stt.n_steps, "n_rhs": nr, "n_jac": nj, "build": stt.seconds_build}
                 samples[name].append(stt.seconds_inside / max(1, stt.n_steps))  # integrator construction excluded
@@ -530,15 +528,13 @@ def step_costs(blades=(8, 16, 32, 64), n_modes: int = 5, t_end: float = 0.01, lo
     # the largest rotor over the long run: today's path and the new path that was fastest per run above
     big = rows[-1]
     best = min(methods[1:], key=lambda k: big[k]["wall"])
-    step_of = {"cvodes": sundials.integrate_phase, "idas": sundials.integrate_phase_idas,
-               "cvodes-direct": direct.integrate_phase, "idas-direct": direct.integrate_phase_idas}
     st = Structure(n_blades=big["blades"], n_modes=n_modes, missing=(1,), n_balls=2, form="exact")
     m = load(st)
     p = defaults().replace(blades__count=big["blades"], blades__modes=n_modes, blades__missing=[1]).parameters(15000.0, st.present)
     x = np.zeros(m.n_state)
     x[m.n_dof - 2:m.n_dof] = [1.0, 2.5]
     long = {}
-    for k, fn in (("lsoda", sim.integrate_phase), (best, step_of[best])):
+    for k, fn in (("lsoda", sim.integrate_phase), (best, sim.sundials_phase(best))):
         tt = time.perf_counter()
         r = fn(m, p, x, 0.0, long_t_end, sim.grid_step(15000.0, 40), 1e-6)
         long[k] = {"wall": time.perf_counter() - tt, "n_rhs": r[2], "n_jac": r[3]}
