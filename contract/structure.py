@@ -62,6 +62,12 @@ class Structure:
         """3 + N_m * (present blades) + N_ball (Eq. 10b, with the lost blades removed)."""
         return 3 + self.n_modes * len(self.present) + self.n_balls
 
+    @property
+    def component_sizes(self) -> tuple[int, ...]:
+        """Coordinates of the hub (3), of each present blade (n_modes) and of each ball (1), in the
+        state order: the blocks of the mass matrix's arrow (each component couples to the hub only)."""
+        return (3,) + (self.n_modes,) * len(self.present) + (1,) * self.n_balls
+
     def without(self, *blades: int) -> "Structure":
         """The structure after losing ``blades`` (each must be present)."""
         for b in blades:

@@ -59,6 +59,81 @@ def test_direct_cvodes_takes_the_steps_of_casadis_cvodes(transient):
     assert np.max(np.abs(a.x - b.x) / sim.state_scale(a.coordinates)) < 1e-7
 
 
+@pytest.mark.parametrize("newton", ["full", "sparse"])
+def test_idas_newton_solvers_take_the_same_run(transient, newton):
+    """The block-arrow solve (the default) against KLU on the 2N matrix and on K.  The solves differ
+    by rounding, which moves the step sequence (19774 against 19070 steps on the 2N matrix), so the
+    runs agree to what the error control allows, not bit for bit: measured 2.8e-7 of the state scale,
+    against 2e-6 between IDAS and LSODA."""
+    cfg, runs = transient
+    x0, _ = sim.initial_state(cfg, RPM)
+    other = sim.simulate(analysis.model_of, cfg.structure, lambda m: cfg.parameters(RPM, m.structure.present), x0,
+                         0.02, [sim.Event(0.0, 3)], RPM, 40, 1e-10, integrator="idas-direct",
+                         options={"newton": newton})[-1]
+    a = runs["idas-direct"][-1]
+    err = np.max(np.abs(a.x - other.x) / sim.state_scale(a.coordinates))
+    assert err < 3e-6, err
+    assert abs(a.n_steps - other.n_steps) <= 0.1 * a.n_steps
+
+
+@pytest.mark.parametrize("newton", sorted(direct.NEWTON_SOLVERS))
+@pytest.mark.parametrize("cj", [1e2, 3e4, 1e6])
+def test_idas_newton_solves_agree_with_a_dense_solve_of_the_assembled_matrix(newton, cj):
+    """Each solver on its own: one Newton system J x = b at a state off the equilibrium, against
+    numpy's dense LU of the assembled J (measured: 5e-14 relative at cj = 1e6, where the reduced forms
+    lose most to v = cj u - b1)."""
+    cfg = defaults().replace(blades__missing=[3])
+    model, p, x = _state(cfg)
+    xd = model.rhs(x, p) + 0.1 * np.random.default_rng(2).standard_normal(model.n_state)
+    J = direct.idas_newton_matrix(model, p, x, xd, cj)
+    b = np.random.default_rng(3).standard_normal(model.n_state)
+    want = np.linalg.solve(J, b)
+    got = direct.idas_newton_solve(model, p, x, xd, cj, b, newton)
+    assert np.max(np.abs(got - want)) < 1e-10 * np.max(np.abs(want))
+
+
+def _hand_made_model(dq, dqd, M, sizes):
+    """A model of hand-made constant blocks (what direct.idas_newton_* read of a model)."""
+    nq = dq.shape[0]
+
+    class Model:
+        n_dof, n_state = nq, 2 * nq
+        functions = {"residual_jacobian": _FakeFunction(4, [dq, dqd]), "mass_matrix": _FakeFunction(2, [M])}
+
+        class structure:
+            component_sizes = sizes
+
+    return Model
+
+
+def test_arrow_solve_pivots_inside_a_component_and_refuses_a_coupling_between_two():
+    """Hub 2 x 2, components of 2 and 1: a component block with a zero first pivot (partial pivoting
+    needed), against a dense solve; then an entry coupling the two components, which the arrow solve
+    refuses (the Schur complement would be wrong) while KLU solves it."""
+    dq = np.array([[4., 1, 1, 0, 2], [1, 3, 0, 1, 1], [1, 0, 0, 2, 0], [0, 1, 3, 1, 0], [2, 1, 0, 0, 5]])
+    z = np.zeros((5, 5))
+    cj = 3.0
+    model = _hand_made_model(dq, z, z, (2, 2, 1))
+    J = direct.idas_newton_matrix(model, np.zeros(1), np.zeros(10), np.zeros(10), cj)
+    b = np.arange(1.0, 11.0)
+    got = direct.idas_newton_solve(model, np.zeros(1), np.zeros(10), np.zeros(10), cj, b, "arrow")
+    assert np.allclose(got, np.linalg.solve(J, b), rtol=1e-12, atol=1e-12)
+    coupled = dq.copy()
+    coupled[3, 4] = coupled[4, 3] = 0.5  # component 1 (rows 2-3) to component 2 (row 4)
+    model = _hand_made_model(coupled, z, z, (2, 2, 1))
+    with pytest.raises(IntegrationError, match="not block-arrow"):
+        direct.idas_newton_solve(model, np.zeros(1), np.zeros(10), np.zeros(10), cj, b, "arrow")
+    J = direct.idas_newton_matrix(model, np.zeros(1), np.zeros(10), np.zeros(10), cj)
+    got = direct.idas_newton_solve(model, np.zeros(1), np.zeros(10), np.zeros(10), cj, b, "sparse")
+    assert np.allclose(got, np.linalg.solve(J, b), rtol=1e-12, atol=1e-12)
+
+
+def test_idas_refuses_an_unknown_newton_solver():
+    model, p, x = _state(defaults())
+    with pytest.raises(ValueError, match="newton must be one of"):
+        direct.integrate_phase_idas(model, p, x, 0.0, 1e-3, 1e-4, 1e-6, options={"newton": "lapack"})
+
+
 def test_sparse_and_dense_newton_solves_agree(transient):
     """IDAS with KLU on the residual form (sparse) against CVODES with dense LU on the explicit form
     (measured: 7.7e-7 of the state scale, 2.5e-8 of the largest tip deflection)."""

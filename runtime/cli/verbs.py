@@ -520,7 +520,7 @@ def add_commands(sub) -> None:
     s.add_argument("--rtol", type=float, default=1e-6, help="integrator relative tolerance (default 1e-6)")
     s.add_argument("--integrator", default="lsoda", help="lsoda (default: scipy, compiled f and Jacobian), cvodes "
                    "(SUNDIALS through CasADi, no Python between steps), idas (the residual form, sparse Newton solves), "
-                   "cvodes-direct or idas-direct (the same with SUNDIALS called from C, IDAS with KLU; need "
+                   "cvodes-direct or idas-direct (the same with SUNDIALS called from C, IDAS with block-arrow Newton solves; need "
                    "libsundials-dev)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_simulate)

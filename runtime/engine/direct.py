@@ -10,8 +10,9 @@ Python, ctypes or CasADi runs between steps.
 - ``integrate_phase`` (CVODES): x' = f(x, p), BDF with Newton on the compiled df/dx (dense LU),
   absolute tolerance ``rtol * state_scale`` per state, as LSODA's.
 - ``integrate_phase_idas`` (IDAS): the residual form F(y, y') = [q' - q_d; E(q, q_d, q_d')] = 0 on
-  y = x = [q; q_d]; the Newton matrix [cj I, -I; dE/dq, dE/dq_d + cj M] is assembled sparse from the
-  compiled dE/dq, dE/dq_d and M and factored by KLU, so a step costs O(blades), not O(N^3).
+  y = x = [q; q_d]; the Newton systems with [cj I, -I; dE/dq, dE/dq_d + cj M] are reduced to the
+  N x N K = dE/dq + cj dE/dq_d + cj^2 M (compiled dE/dq, dE/dq_d and M) and solved by the Schur
+  complement on the hub of K's block-arrow (options "newton"), so a step costs O(blades), not O(N^3).
 - ``cvodes(..., tangents=...)``: x(t) and the state-transition matrix applied to tangent vectors,
   S' = (df/dx) S (forward sensitivities, staggered, left out of the error test), for shooting
   (``dynamics.flow(method="direct")``).
@@ -45,13 +46,20 @@ from .tolerances import phase_grid, state_scale
 #: "method": "adams" (CVODES only; order up to 12 unless "max_order" is given) is Adams-Moulton with
 #: fixed-point iteration, no Jacobian: on the Table 3 run it took 2x BDF-3's steps (111173 against
 #: 64632) and more time (measured 2026-12-15).
-DEFAULT_OPTIONS = {"method": "bdf", "max_order": 3, "max_steps": 10_000_000, "max_step": 0.0}
+#: "newton" (IDAS only): how the Newton systems are solved.  "full" factors the 2N x 2N matrix
+#: [cj I, -I; dE/dq, dE/dq_d + cj M] by KLU.  "arrow" and "sparse" eliminate the velocity corrections
+#: and solve with the N x N K = dE/dq + cj dE/dq_d + cj^2 M: "arrow" by the Schur complement on the
+#: hub of K's block-arrow (each blade and ball couples to the hub only), "sparse" by KLU.
+DEFAULT_OPTIONS = {"method": "bdf", "max_order": 3, "max_steps": 10_000_000, "max_step": 0.0, "newton": "arrow"}
+NEWTON_SOLVERS = {"full": 0, "arrow": 1, "sparse": 2}  # the driver's NEWTON_* codes
 
 _D, _P = ctypes.c_double, ctypes.POINTER(ctypes.c_double)
+_LL = ctypes.POINTER(ctypes.c_longlong)
 _V = ctypes.c_void_p
 _MSG = 512
 _PROGRESS = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double)
 _INTERRUPTED = -2000
+_NOT_ARROW = -1002
 _LOADED: dict[str, ctypes.CDLL] = {}  # hash of the driver's C -> this process's loaded driver
 
 
@@ -95,9 +103,13 @@ def driver() -> ctypes.CDLL:
                               ctypes.c_char_p, ctypes.c_int]
     lib.ab_idas.restype = ctypes.c_int
     lib.ab_idas.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _P, _D,
-                            _P, ctypes.c_int, ctypes.c_long, _D, _P, _P, _PROGRESS, ctypes.c_char_p, ctypes.c_int]
+                            _P, ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, ctypes.c_int, _LL, _P, _P, _PROGRESS,
+                            ctypes.c_char_p, ctypes.c_int]
     lib.ab_idas_matrix.restype = ctypes.c_int
     lib.ab_idas_matrix.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, _P]
+    lib.ab_idas_newton_solve.restype = ctypes.c_int
+    lib.ab_idas_newton_solve.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, ctypes.c_int, ctypes.c_int,
+                                         _LL, _P, _P]
     lib.ab_outputs.restype = ctypes.c_int
     lib.ab_outputs.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, _V, _V, _V, ctypes.c_int, _P, ctypes.c_long]
     _LOADED[source_key] = lib
@@ -135,6 +147,8 @@ def _options(options) -> dict:
         raise ValueError(f"unknown direct-integrator options {sorted(unknown)}; known: {sorted(DEFAULT_OPTIONS)}")
     if opts["method"] not in ("bdf", "adams"):
         raise ValueError(f"method must be 'bdf' or 'adams', not {opts['method']!r}")
+    if opts["newton"] not in NEWTON_SOLVERS:
+        raise ValueError(f"newton must be one of {sorted(NEWTON_SOLVERS)}, not {opts['newton']!r}")
     return opts
 
 
@@ -263,7 +277,7 @@ def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=
 
 
 def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=None):
-    """As ``integrate_phase``, on IDAS in C on the residual form with KLU's sparse Newton solves."""
+    """As ``integrate_phase``, on IDAS in C on the residual form; Newton solves by ``options["newton"]``."""
     lib = driver()
     opts = _options(options)
     t = phase_grid(t0, t1, dt)
@@ -274,11 +288,13 @@ def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, prog
     atol = np.ascontiguousarray(rtol * state_scale(model.coordinates), dtype=float)
     grid = np.ascontiguousarray(t[1:])
     ys = np.empty((len(grid), n))
+    blocks = np.array(model.structure.component_sizes, dtype=np.int64)
     st = _run("IDAS", lambda cb, raw, msg: lib.ab_idas(
         nq, _ptr(p), *_addresses(model, "dynamic_residual"), *_addresses(model, "residual_jacobian"),
         *_addresses(model, "mass_matrix"), float(t0), len(grid), _ptr(grid), _ptr(x0), _ptr(yp0), float(rtol),
-        _ptr(atol), int(opts["max_order"]), int(opts["max_steps"]), float(opts["max_step"]), _ptr(ys), raw, cb, msg,
-        _MSG), t0, t1, progress, ys)
+        _ptr(atol), int(opts["max_order"]), int(opts["max_steps"]), float(opts["max_step"]),
+        NEWTON_SOLVERS[opts["newton"]], len(blocks), blocks.ctypes.data_as(_LL), _ptr(ys), raw, cb, msg, _MSG),
+        t0, t1, progress, ys)
     return t, np.vstack([x0[None, :], ys]), st.n_rhs, st.n_jac, st
 
 
@@ -294,6 +310,24 @@ def idas_newton_matrix(model, p, x, xd, cj: float) -> np.ndarray:
     if flag:
         raise IntegrationError(f"the Newton matrix could not be assembled (flag {flag})", t_reached=0.0)
     return out.reshape(n, n).T.copy()
+
+
+def idas_newton_solve(model, p, x, xd, cj: float, b, newton: str) -> np.ndarray:
+    """(2N,) the solution of the Newton system at (y, y') = (x, xd) and cj for the right side b, by the
+    solver ``newton`` (a key of NEWTON_SOLVERS) as ``integrate_phase_idas`` runs it: for tests."""
+    lib = driver()
+    args = [np.ascontiguousarray(a, dtype=float) for a in (p, x, xd, b)]
+    blocks = np.array(model.structure.component_sizes, dtype=np.int64)
+    out = np.empty(model.n_state)
+    flag = lib.ab_idas_newton_solve(model.n_dof, _ptr(args[0]), *_addresses(model, "residual_jacobian"),
+                                    *_addresses(model, "mass_matrix"), _ptr(args[1]), _ptr(args[2]), float(cj),
+                                    NEWTON_SOLVERS[newton], len(blocks), blocks.ctypes.data_as(_LL), _ptr(args[3]),
+                                    _ptr(out))
+    if flag == _NOT_ARROW:
+        raise IntegrationError("the Newton matrix is not block-arrow over the model's components", t_reached=0.0)
+    if flag:
+        raise IntegrationError(f"the {newton} Newton solve failed (flag {flag})", t_reached=0.0)
+    return out
 
 
 def outputs_on_grid(model, p, xs) -> tuple[np.ndarray, np.ndarray]:

@@ -143,7 +143,7 @@ def sundials_phase(integrator: str):
 
 def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event], rpm: float,
              points_per_rev: int = 40, rtol: float = 1e-8, progress=None, integrator: str = "lsoda",
-             profile=None) -> list[Phase]:
+             profile=None, options=None) -> list[Phase]:
     """Run the phases.
 
     ``load_model(structure)`` gives the runtime model of a structure; ``p_of(model)``
@@ -152,13 +152,16 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
     (SUNDIALS through CasADi on the compiled functions, no Python between steps) or "idas"
     (SUNDIALS IDAS on the residual form with sparse Newton solves), ``runtime/engine/sundials.py``;
     "cvodes-direct" and "idas-direct": the same methods with SUNDIALS called from C on the compiled
-    library (no CasADi; IDAS with KLU), ``runtime/engine/direct.py``.
+    library (no CasADi; IDAS with block-arrow Newton solves), ``runtime/engine/direct.py``.
+    ``options``: the SUNDIALS integrator's settings (``direct.DEFAULT_OPTIONS``, ``sundials.DEFAULT_OPTIONS``).
     The same tolerances every way.  ``profile`` (a ``speed.Profile``): the speed follows it
     inside the integrator (``rpm`` is then ignored; LSODA only, the speed being a function of t
     evaluated in Python).
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, not {integrator!r}")
+    if options and integrator == "lsoda":
+        raise ValueError("integrator options are for the SUNDIALS integrators, not LSODA")
     if integrator != "lsoda":
         if profile is not None:
             raise ValueError(f"a speed profile runs on LSODA only (the speed is a function of time in Python), "
@@ -180,7 +183,8 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
             names = model.parameter_names
             p_at = profile.apply(p, names.index("Omega"), names.index("Omega_dot"))
         if t1 > t0 and integrator != "lsoda":
-            t, xs, n_rhs, n_jac, stats = sundials_phase(integrator)(model, p, x, t0, t1, dt, rtol, progress=progress)
+            t, xs, n_rhs, n_jac, stats = sundials_phase(integrator)(model, p, x, t0, t1, dt, rtol, options=options,
+                                                                    progress=progress)
         elif t1 > t0:
             t, xs, n_rhs, n_jac = integrate_phase(model, p, x, t0, t1, dt, rtol, progress=progress, p_at=p_at,
                                                   tcrit=profile.breaks if profile is not None else None)

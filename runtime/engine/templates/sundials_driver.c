@@ -12,7 +12,8 @@
  *              the error test or not (not: the steps, so x, are those of the run without them).
  *   ab_idas:   F(y, y') = [q' - q_d; E(q, q_d, q_d')] = 0 with y = [q; q_d]; the Newton matrix
  *              dF/dy + cj dF/dy' = [cj I, -I; dE/dq, dE/dq_d + cj M] is assembled sparse from the
- *              compiled dE/dq, dE/dq_d and M and factored by KLU (little fill on the block-arrow).
+ *              compiled dE/dq, dE/dq_d and M and factored by KLU (little fill on the block-arrow),
+ *              or reduced to N x N (reduced_solve) and factored by dense LU or KLU.
  *
  * Return value: 0 on success, else the SUNDIALS flag (< 0), -1000 for a bad argument or -2000 when
  * the progress callback asked to stop; stats[0] is then the time reached and msg holds the
@@ -49,6 +50,12 @@ typedef const ci *(*sparsity_t)(ci i);
 typedef int (*progress_t)(double t);
 #define PROGRESS_S 0.1
 #define INTERRUPTED -2000
+/* IDAS's Newton solves: the 2N x 2N matrix by KLU, or the reduced N x N matrix by its block-arrow
+ * Schur complement or by KLU */
+#define NEWTON_FULL 0
+#define NEWTON_ARROW 1
+#define NEWTON_SPARSE 2
+#define NOT_ARROW -1002 /* the pattern couples two components (or the components do not cover N) */
 
 static double wall_now(void) {
   struct timespec ts;
@@ -143,6 +150,11 @@ typedef struct {
   ab_fun res, rjac, mass; /* IDAS: dynamic_residual, residual_jacobian, mass_matrix */
   ci *dst_q, *dst_qd, *dst_m, *dst_cj; /* IDAS: positions in the CSC Newton matrix */
   ci nnz, *colptr, *rowval;
+  int newton;         /* IDAS: NEWTON_FULL, NEWTON_ARROW or NEWTON_SPARSE */
+  int n_blocks;       /* IDAS, NEWTON_ARROW: the hub's and each component's coordinate counts, in state order */
+  const long long *blocks;
+  double cj;          /* IDAS: cj of the last Jacobian (the reduced solver's matrix is at this cj) */
+  ci knnz, *kcolptr, *krowval, *kdst_q, *kdst_qd, *kdst_m; /* IDAS reduced: K's CSC pattern */
   char *msg;
   int msg_len;
 } ab_data;
@@ -349,6 +361,33 @@ static ci slot(const ci *rows, ci lo, ci hi, ci r) { /* binary search of r in ro
   return lo;
 }
 
+/* One source of a union pattern: column col of a CSC pattern, its rows shifted by shift; dst[s]
+ * receives the union slot of each of its entries s. */
+typedef struct {
+  const ci *colind, *row;
+  ci col, shift;
+  ci *dst;
+} part_t;
+
+/* Writes the sorted union of the parts' rows (and of row diag, when diag >= 0) from rowval[start]
+ * and fills the parts' dst and *dst_diag; returns the end of the column. */
+static ci union_column(ci *rowval, ci start, const part_t *parts, int n_parts, ci diag, ci *dst_diag) {
+  ci k = start;
+  if (diag >= 0) rowval[k++] = diag;
+  for (int i = 0; i < n_parts; i++)
+    for (ci s = parts[i].colind[parts[i].col]; s < parts[i].colind[parts[i].col + 1]; s++)
+      rowval[k++] = parts[i].shift + parts[i].row[s];
+  qsort(rowval + start, (size_t)(k - start), sizeof(ci), cmp_ci);
+  ci u = start; /* unique */
+  for (ci a = start; a < k; a++)
+    if (a == start || rowval[a] != rowval[u - 1]) rowval[u++] = rowval[a];
+  if (diag >= 0) *dst_diag = slot(rowval, start, u, diag);
+  for (int i = 0; i < n_parts; i++)
+    for (ci s = parts[i].colind[parts[i].col]; s < parts[i].colind[parts[i].col + 1]; s++)
+      parts[i].dst[s] = slot(rowval, start, u, parts[i].shift + parts[i].row[s]);
+  return u;
+}
+
 static int ida_pattern(ab_data *d) {
   ci nq = d->nq, n = 2 * nq;
   ab_fun *R = &d->rjac, *M = &d->mass;
@@ -362,30 +401,36 @@ static int ida_pattern(ab_data *d) {
   if (!d->colptr || !d->rowval || !d->dst_q || !d->dst_qd || !d->dst_m || !d->dst_cj) return -1;
   ci k = 0;
   for (ci j = 0; j < n; j++) {
-    ci jj = j < nq ? j : j - nq, start = k;
+    ci jj = j < nq ? j : j - nq;
+    part_t q[1] = {{R->colind[0], R->row[0], jj, nq, d->dst_q}};
+    part_t qd[2] = {{R->colind[1], R->row[1], jj, nq, d->dst_qd}, {M->colind[0], M->row[0], jj, nq, d->dst_m}};
     d->colptr[j] = k;
-    d->rowval[k++] = jj;
-    if (j < nq) {
-      for (ci s = R->colind[0][jj]; s < R->colind[0][jj + 1]; s++) d->rowval[k++] = nq + R->row[0][s];
-    } else {
-      for (ci s = R->colind[1][jj]; s < R->colind[1][jj + 1]; s++) d->rowval[k++] = nq + R->row[1][s];
-      for (ci s = M->colind[0][jj]; s < M->colind[0][jj + 1]; s++) d->rowval[k++] = nq + M->row[0][s];
-    }
-    qsort(d->rowval + start, (size_t)(k - start), sizeof(ci), cmp_ci);
-    ci u = start; /* unique */
-    for (ci a = start; a < k; a++)
-      if (a == start || d->rowval[a] != d->rowval[u - 1]) d->rowval[u++] = d->rowval[a];
-    k = u;
-    d->dst_cj[j] = slot(d->rowval, start, k, jj);
-    if (j < nq) {
-      for (ci s = R->colind[0][jj]; s < R->colind[0][jj + 1]; s++) d->dst_q[s] = slot(d->rowval, start, k, nq + R->row[0][s]);
-    } else {
-      for (ci s = R->colind[1][jj]; s < R->colind[1][jj + 1]; s++) d->dst_qd[s] = slot(d->rowval, start, k, nq + R->row[1][s]);
-      for (ci s = M->colind[0][jj]; s < M->colind[0][jj + 1]; s++) d->dst_m[s] = slot(d->rowval, start, k, nq + M->row[0][s]);
-    }
+    k = j < nq ? union_column(d->rowval, k, q, 1, jj, &d->dst_cj[j]) : union_column(d->rowval, k, qd, 2, jj, &d->dst_cj[j]);
   }
   d->colptr[n] = k;
   d->nnz = k;
+  return 0;
+}
+
+/* The reduced Newton matrix K = dE/dq + cj dE/dq_d + cj^2 M (N x N): the union of the three patterns. */
+static int reduced_pattern(ab_data *d) {
+  ci nq = d->nq;
+  ab_fun *R = &d->rjac, *M = &d->mass;
+  d->kcolptr = calloc(nq + 1, sizeof(ci));
+  d->krowval = malloc((R->nnz[0] + R->nnz[1] + M->nnz[0] + 1) * sizeof(ci));
+  d->kdst_q = malloc((R->nnz[0] + 1) * sizeof(ci));
+  d->kdst_qd = malloc((R->nnz[1] + 1) * sizeof(ci));
+  d->kdst_m = malloc((M->nnz[0] + 1) * sizeof(ci));
+  if (!d->kcolptr || !d->krowval || !d->kdst_q || !d->kdst_qd || !d->kdst_m) return -1;
+  ci k = 0;
+  for (ci j = 0; j < nq; j++) {
+    part_t parts[3] = {{R->colind[0], R->row[0], j, 0, d->kdst_q}, {R->colind[1], R->row[1], j, 0, d->kdst_qd},
+                       {M->colind[0], M->row[0], j, 0, d->kdst_m}};
+    d->kcolptr[j] = k;
+    k = union_column(d->krowval, k, parts, 3, -1, NULL);
+  }
+  d->kcolptr[nq] = k;
+  d->knnz = k;
   return 0;
 }
 
@@ -398,6 +443,7 @@ static int blocks_square(const ab_data *d) {
 
 static void ida_data_free(ab_data *d) {
   free(d->colptr); free(d->rowval); free(d->dst_q); free(d->dst_qd); free(d->dst_m); free(d->dst_cj);
+  free(d->kcolptr); free(d->krowval); free(d->kdst_q); free(d->kdst_qd); free(d->kdst_m);
   fun_free(&d->res); /* a no-op when not initialised (zeroed) */
   fun_free(&d->rjac);
   fun_free(&d->mass);
@@ -416,6 +462,10 @@ static int ida_jac(sunrealtype t, sunrealtype cj, N_Vector yy, N_Vector yp, N_Ve
   d->mass.arg[0] = y;
   d->mass.arg[1] = d->p;
   if (fun_call(&d->rjac) || fun_call(&d->mass)) return -1;
+  d->cj = cj;
+  if (d->newton != NEWTON_FULL) /* the reduced solver's setup forms its matrix from the blocks */
+    return all_finite(d->rjac.val[0], d->rjac.nnz[0]) && all_finite(d->rjac.val[1], d->rjac.nnz[1]) &&
+           all_finite(d->mass.val[0], d->mass.nnz[0]) ? 0 : 1;
   sunindextype *cp = SUNSparseMatrix_IndexPointers(J), *rv = SUNSparseMatrix_IndexValues(J);
   double *a = SUNSparseMatrix_Data(J);
   for (ci j = 0; j <= n; j++) cp[j] = (sunindextype)d->colptr[j];
@@ -427,16 +477,283 @@ static int ida_jac(sunrealtype t, sunrealtype cj, N_Vector yy, N_Vector yp, N_Ve
   return all_finite(a, d->nnz) ? 0 : 1;
 }
 
+/* ---- the reduced Newton solve ----------------------------------------------------------------
+ * With F = [q' - q_d; E] the system [cj I, -I; A, B] [u; v] = [b1; b2], A = dE/dq, B = dE/dq_d + cj M,
+ * is v = cj u - b1 with K u = b2 + B b1, K = A + cj B = dE/dq + cj dE/dq_d + cj^2 M: N x N where the
+ * full matrix is 2N x 2N.  cj is the one of the last setup, the factored matrix's (IDAS rescales the
+ * correction for a changed cj).  K has M's block-arrow pattern: each blade and ball couples to the
+ * hub and itself only, so NEWTON_ARROW factors each component's diagonal block, forms the hub's Schur
+ * complement S = K_hh - sum_c K_hc K_cc^-1 K_ch and solves by block elimination: O(components) per
+ * solve.  NEWTON_SPARSE factors K by KLU instead. */
+
+/* LU with partial pivoting of the column-major n x n a (in place); 1 if singular */
+static int lu_factor(double *a, ci n, ci *piv) {
+  for (ci k = 0; k < n; k++) {
+    ci p = k;
+    for (ci i = k + 1; i < n; i++)
+      if (fabs(a[i + k * n]) > fabs(a[p + k * n])) p = i;
+    piv[k] = p;
+    if (a[p + k * n] == 0.0) return 1;
+    if (p != k)
+      for (ci j = 0; j < n; j++) { double t = a[k + j * n]; a[k + j * n] = a[p + j * n]; a[p + j * n] = t; }
+    double inv = 1.0 / a[k + k * n];
+    for (ci i = k + 1; i < n; i++) a[i + k * n] *= inv;
+    for (ci j = k + 1; j < n; j++) {
+      double akj = a[k + j * n];
+      if (akj != 0.0)
+        for (ci i = k + 1; i < n; i++) a[i + j * n] -= a[i + k * n] * akj;
+    }
+  }
+  return 0;
+}
+
+static void lu_solve(const double *a, ci n, const ci *piv, double *b) {
+  for (ci k = 0; k < n; k++) {
+    if (piv[k] != k) { double t = b[k]; b[k] = b[piv[k]]; b[piv[k]] = t; }
+    for (ci i = k + 1; i < n; i++) b[i] -= a[i + k * n] * b[k];
+  }
+  for (ci k = n - 1; k >= 0; k--) {
+    b[k] /= a[k + k * n];
+    for (ci i = 0; i < k; i++) b[i] -= a[i + k * n] * b[k];
+  }
+}
+
+/* K in blocks: K_hh (h x h), then per component c (size n_c): K_cc (n_c x n_c), K_ch (n_c x h),
+ * K_hc (h x n_c), all column-major in vals; Z_c = K_cc^-1 K_ch; S the hub's Schur complement. */
+typedef struct {
+  ci h, n_comp, n_vals;
+  ci *first, *size, *off;           /* per component: first coordinate, size, offset of K_cc in vals */
+  double *vals, *Z, *S;
+  ci *piv, *dst_q, *dst_qd, *dst_m; /* pivots (per component n_c, then the hub's h); source entry -> vals */
+} arrow_t;
+
+static void arrow_free(arrow_t *a) {
+  if (!a) return;
+  free(a->first); free(a->size); free(a->off); free(a->vals); free(a->Z); free(a->S);
+  free(a->piv); free(a->dst_q); free(a->dst_qd); free(a->dst_m);
+  free(a);
+}
+
+/* where entry (i, j) of K lives in vals, or -1 outside the block-arrow */
+static ci arrow_slot(const arrow_t *a, const ci *comp, ci i, ci j) {
+  ci h = a->h, ci_ = comp[i], cj_ = comp[j];
+  if (ci_ < 0 && cj_ < 0) return i + j * h;
+  if (ci_ >= 0 && cj_ >= 0 && ci_ != cj_) return -1;
+  ci c = ci_ >= 0 ? ci_ : cj_, n = a->size[c], o = a->off[c];
+  ci li = i - a->first[c], lj = j - a->first[c];
+  if (ci_ >= 0 && cj_ >= 0) return o + li + lj * n;      /* K_cc */
+  if (ci_ >= 0) return o + n * n + li + j * n;            /* K_ch */
+  return o + n * n + n * h + i + lj * h;                  /* K_hc */
+}
+
+static int arrow_map(const arrow_t *a, const ci *comp, const ab_fun *f, int i, ci *dst) {
+  for (ci j = 0; j < f->ncol[i]; j++)
+    for (ci s = f->colind[i][j]; s < f->colind[i][j + 1]; s++)
+      if ((dst[s] = arrow_slot(a, comp, f->row[i][s], j)) < 0) return -1;
+  return 0;
+}
+
+static arrow_t *arrow_new(const ab_data *d) {
+  ci nq = d->nq;
+  if (d->n_blocks < 1 || !d->blocks) return NULL;
+  arrow_t *a = calloc(1, sizeof *a);
+  ci *comp = malloc((size_t)nq * sizeof(ci));
+  if (!a || !comp) { free(comp); arrow_free(a); return NULL; }
+  a->h = (ci)d->blocks[0];
+  a->n_comp = d->n_blocks - 1;
+  ci nc = a->n_comp > 0 ? a->n_comp : 1;
+  a->first = malloc(nc * sizeof(ci));
+  a->size = malloc(nc * sizeof(ci));
+  a->off = malloc(nc * sizeof(ci));
+  int ok = a->first && a->size && a->off && a->h >= 1 && a->h <= nq;
+  ci at = a->h, nv = a->h * a->h, nz = 0, np = a->h;
+  for (ci i = 0; ok && i < a->h; i++) comp[i] = -1;
+  for (ci c = 0; ok && c < a->n_comp; c++) {
+    ci n = (ci)d->blocks[c + 1];
+    if (n < 1 || at + n > nq) { ok = 0; break; }
+    a->first[c] = at;
+    a->size[c] = n;
+    a->off[c] = nv;
+    for (ci i = at; i < at + n; i++) comp[i] = c;
+    at += n;
+    nv += n * n + 2 * n * a->h;
+    nz += n * a->h;
+    np += n;
+  }
+  ok = ok && at == nq;
+  if (ok) {
+    a->vals = malloc(nv * sizeof(double));
+    a->Z = malloc((nz > 0 ? nz : 1) * sizeof(double));
+    a->S = malloc(a->h * a->h * sizeof(double));
+    a->piv = malloc(np * sizeof(ci));
+    a->dst_q = malloc((d->rjac.nnz[0] + 1) * sizeof(ci));
+    a->dst_qd = malloc((d->rjac.nnz[1] + 1) * sizeof(ci));
+    a->dst_m = malloc((d->mass.nnz[0] + 1) * sizeof(ci));
+    ok = a->vals && a->Z && a->S && a->piv && a->dst_q && a->dst_qd && a->dst_m &&
+         !arrow_map(a, comp, &d->rjac, 0, a->dst_q) && !arrow_map(a, comp, &d->rjac, 1, a->dst_qd) &&
+         !arrow_map(a, comp, &d->mass, 0, a->dst_m);
+    a->n_vals = nv;
+  }
+  free(comp);
+  if (!ok) { arrow_free(a); return NULL; }
+  return a;
+}
+
+/* K from the blocks at cj, then the components' LU, Z and the hub's Schur complement; 1 if singular */
+static int arrow_setup(arrow_t *a, const ab_data *d) {
+  double cj = d->cj;
+  memset(a->vals, 0, (size_t)a->n_vals * sizeof(double));
+  for (ci s = 0; s < d->rjac.nnz[0]; s++) a->vals[a->dst_q[s]] += d->rjac.val[0][s];
+  for (ci s = 0; s < d->rjac.nnz[1]; s++) a->vals[a->dst_qd[s]] += cj * d->rjac.val[1][s];
+  for (ci s = 0; s < d->mass.nnz[0]; s++) a->vals[a->dst_m[s]] += cj * cj * d->mass.val[0][s];
+  ci h = a->h, z = 0, pv = 0;
+  memcpy(a->S, a->vals, (size_t)(h * h) * sizeof(double));
+  for (ci c = 0; c < a->n_comp; c++) {
+    ci n = a->size[c];
+    double *Kcc = a->vals + a->off[c], *Kch = Kcc + n * n, *Khc = Kch + n * h, *Zc = a->Z + z;
+    if (lu_factor(Kcc, n, a->piv + pv)) return 1;
+    memcpy(Zc, Kch, (size_t)(n * h) * sizeof(double));
+    for (ci j = 0; j < h; j++) lu_solve(Kcc, n, a->piv + pv, Zc + j * n);
+    for (ci j = 0; j < h; j++)     /* S -= K_hc Z_c */
+      for (ci k = 0; k < n; k++) {
+        double zkj = Zc[k + j * n];
+        for (ci i = 0; i < h; i++) a->S[i + j * h] -= Khc[i + k * h] * zkj;
+      }
+    z += n * h;
+    pv += n;
+  }
+  return lu_factor(a->S, h, a->piv + pv);
+}
+
+/* r (N) := K^-1 r */
+static void arrow_solve(arrow_t *a, double *r) {
+  ci h = a->h, z = 0, pv = 0;
+  for (ci c = 0; c < a->n_comp; c++) {
+    ci n = a->size[c], f = a->first[c];
+    const double *Kcc = a->vals + a->off[c], *Khc = Kcc + n * n + n * h;
+    lu_solve(Kcc, n, a->piv + pv, r + f); /* y_c */
+    for (ci k = 0; k < n; k++)
+      for (ci i = 0; i < h; i++) r[i] -= Khc[i + k * h] * r[f + k];
+    pv += n;
+  }
+  lu_solve(a->S, h, a->piv + pv, r); /* u_h (the hub's coordinates come first) */
+  for (ci c = 0; c < a->n_comp; c++) {
+    ci n = a->size[c], f = a->first[c];
+    const double *Zc = a->Z + z;
+    for (ci j = 0; j < h; j++)
+      for (ci k = 0; k < n; k++) r[f + k] -= Zc[k + j * n] * r[j];
+    z += n * h;
+  }
+}
+/* The reduced solver as a SUNLinearSolver: IDAS calls setup after ida_jac, then solve. */
+typedef struct {
+  ab_data *d;
+  arrow_t *arrow;        /* NEWTON_ARROW */
+  SUNMatrix K;           /* NEWTON_SPARSE: K in CSC, */
+  SUNLinearSolver klu;   /* its KLU */
+  N_Vector u, rhs;       /* N */
+} reduced_t;
+
+static SUNLinearSolver_Type reduced_type(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_DIRECT; }
+static SUNLinearSolver_ID reduced_id(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_CUSTOM; }
+static int reduced_initialize(SUNLinearSolver S) { (void)S; return SUNLS_SUCCESS; }
+
+static int reduced_setup(SUNLinearSolver S, SUNMatrix A) {
+  (void)A;
+  reduced_t *r = S->content;
+  ab_data *d = r->d;
+  if (r->arrow) return arrow_setup(r->arrow, d) ? SUNLS_LUFACT_FAIL : SUNLS_SUCCESS;
+  double cj = d->cj, *k = SUNSparseMatrix_Data(r->K);
+  sunindextype *cp = SUNSparseMatrix_IndexPointers(r->K), *rv = SUNSparseMatrix_IndexValues(r->K);
+  for (ci j = 0; j <= d->nq; j++) cp[j] = (sunindextype)d->kcolptr[j];
+  for (ci s = 0; s < d->knnz; s++) { rv[s] = (sunindextype)d->krowval[s]; k[s] = 0.0; }
+  for (ci s = 0; s < d->rjac.nnz[0]; s++) k[d->kdst_q[s]] += d->rjac.val[0][s];
+  for (ci s = 0; s < d->rjac.nnz[1]; s++) k[d->kdst_qd[s]] += cj * d->rjac.val[1][s];
+  for (ci s = 0; s < d->mass.nnz[0]; s++) k[d->kdst_m[s]] += cj * cj * d->mass.val[0][s];
+  return SUNLinSolSetup(r->klu, r->K);
+}
+
+static int reduced_solve(SUNLinearSolver S, SUNMatrix A, N_Vector x, N_Vector b, sunrealtype tol) {
+  (void)A;
+  reduced_t *r = S->content;
+  ab_data *d = r->d;
+  ci nq = d->nq;
+  double cj = d->cj, *rhs = N_VGetArrayPointer(r->rhs), *u = N_VGetArrayPointer(r->u);
+  const double *b1 = N_VGetArrayPointer(b), *b2 = b1 + nq;
+  memcpy(rhs, b2, (size_t)nq * sizeof(double));
+  for (ci j = 0; j < nq; j++) { /* + (dE/dq_d + cj M) b1 */
+    double bj = b1[j];
+    for (ci s = d->rjac.colind[1][j]; s < d->rjac.colind[1][j + 1]; s++) rhs[d->rjac.row[1][s]] += d->rjac.val[1][s] * bj;
+    for (ci s = d->mass.colind[0][j]; s < d->mass.colind[0][j + 1]; s++) rhs[d->mass.row[0][s]] += cj * d->mass.val[0][s] * bj;
+  }
+  if (r->arrow) {
+    arrow_solve(r->arrow, rhs);
+    u = rhs;
+  } else {
+    int flag = SUNLinSolSolve(r->klu, r->K, r->u, r->rhs, tol);
+    if (flag) return flag;
+  }
+  double *xv = N_VGetArrayPointer(x);
+  for (ci i = 0; i < nq; i++) { xv[nq + i] = cj * u[i] - b1[i]; xv[i] = u[i]; } /* b1[i] read first (x may be b) */
+  return SUNLS_SUCCESS;
+}
+
+static int reduced_free(SUNLinearSolver S) {
+  if (!S) return SUNLS_SUCCESS;
+  reduced_t *r = S->content;
+  if (r) {
+    arrow_free(r->arrow);
+    if (r->klu) SUNLinSolFree(r->klu);
+    if (r->K) SUNMatDestroy(r->K);
+    if (r->u) N_VDestroy(r->u);
+    if (r->rhs) N_VDestroy(r->rhs);
+    free(r);
+    S->content = NULL;
+  }
+  SUNLinSolFreeEmpty(S);
+  return SUNLS_SUCCESS;
+}
+
+static SUNLinearSolver reduced_new(ab_data *d, SUNContext ctx) {
+  SUNLinearSolver S = SUNLinSolNewEmpty(ctx);
+  if (!S) return NULL;
+  S->ops->gettype = reduced_type;
+  S->ops->getid = reduced_id;
+  S->ops->initialize = reduced_initialize;
+  S->ops->setup = reduced_setup;
+  S->ops->solve = reduced_solve;
+  S->ops->free = reduced_free;
+  reduced_t *r = calloc(1, sizeof *r);
+  S->content = r;
+  if (!r) { reduced_free(S); return NULL; }
+  r->d = d;
+  r->u = N_VNew_Serial(d->nq, ctx);
+  r->rhs = N_VNew_Serial(d->nq, ctx);
+  int ok = r->u && r->rhs;
+  if (ok && d->newton == NEWTON_ARROW) {
+    ok = (r->arrow = arrow_new(d)) != NULL;
+  } else if (ok) {
+    r->K = reduced_pattern(d) ? NULL : SUNSparseMatrix(d->nq, d->nq, d->knnz, CSC_MAT, ctx);
+    ok = r->K && (r->klu = SUNLinSol_KLU(r->u, r->K, ctx)) != NULL;
+  }
+  if (!ok) { reduced_free(S); return NULL; }
+  return S;
+}
+
 /* stats: as ab_cvodes (f evaluations are residual evaluations; the last entry 0) */
 int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, void *rjac, void *rjac_work,
             void *rjac_sp, void *mass, void *mass_work, void *mass_sp, double t0, int n_grid, const double *grid,
             const double *y0, const double *yp0, double rtol, const double *atol, int max_order, long max_steps,
-            double max_step, double *y_out, double *stats, void *progress, char *msg, int msg_len) {
+            double max_step, int newton, int n_blocks, const long long *blocks, double *y_out, double *stats,
+            void *progress, char *msg, int msg_len) {
   ab_data d;
   memset(&d, 0, sizeof d);
   d.nq = nq;
   d.n = 2 * (ci)nq;
   d.p = p;
+  d.newton = newton;
+  d.n_blocks = n_blocks;
+  d.blocks = blocks;
   d.msg = msg;
   d.msg_len = msg_len;
   if (msg_len > 0) msg[0] = '\0';
@@ -450,8 +767,8 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
   void *mem = NULL;
   if (nq <= 0 || n_grid < 1 || fun_init(&d.res, res, res_work, res_sp, 1) || !dense_vector(&d.res, 0, nq) ||
       fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) || fun_init(&d.mass, mass, mass_work, mass_sp, 1) ||
-      !blocks_square(&d) || ida_pattern(&d)) {
-    if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
+      !blocks_square(&d) || newton < NEWTON_FULL || newton > NEWTON_SPARSE || ida_pattern(&d)) {
+    if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes, functions or Newton solver)");
     goto done;
   }
   if ((flag = SUNContext_Create(NULL, &ctx))) goto done;
@@ -459,14 +776,19 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
   y = N_VNew_Serial(n, ctx);
   yp = N_VNew_Serial(n, ctx);
   tol = N_VNew_Serial(n, ctx);
-  A = SUNSparseMatrix(n, n, d.nnz, CSC_MAT, ctx);
+  /* the reduced solver forms its own matrix: IDAS gets a placeholder it only zeroes */
+  A = SUNSparseMatrix(n, n, newton == NEWTON_FULL ? d.nnz : 1, CSC_MAT, ctx);
   if (!y || !yp || !tol || !A) goto done;
   memcpy(N_VGetArrayPointer(y), y0, (size_t)n * sizeof(double));
   memcpy(N_VGetArrayPointer(yp), yp0, (size_t)n * sizeof(double));
   memcpy(N_VGetArrayPointer(tol), atol, (size_t)n * sizeof(double));
-  LS = SUNLinSol_KLU(y, A, ctx);
+  LS = newton == NEWTON_FULL ? SUNLinSol_KLU(y, A, ctx) : reduced_new(&d, ctx);
   mem = IDACreate(ctx);
-  if (!LS || !mem) goto done;
+  if (!LS || !mem) {
+    if (!LS && newton == NEWTON_ARROW && msg_len > 0)
+      snprintf(msg, msg_len, "the Newton matrix is not block-arrow over the given components");
+    goto done;
+  }
   if ((flag = IDASetErrHandlerFn(mem, on_error, &d)) || (flag = IDAInit(mem, ida_res, t0, y, yp)) ||
       (flag = IDASetUserData(mem, &d)) || (flag = IDASVtolerances(mem, rtol, tol)) ||
       (flag = IDASetLinearSolver(mem, LS, A)) || (flag = IDASetJacFn(mem, ida_jac)) ||
@@ -543,6 +865,56 @@ done:
   if (A) SUNMatDestroy(A);
   if (y) N_VDestroy(y);
   if (yp) N_VDestroy(yp);
+  if (ctx) SUNContext_Free(&ctx);
+  ida_data_free(&d);
+  return flag;
+}
+
+/* One Newton solve J x = b at (y, y', cj) by the given solver (NEWTON_*), as ab_idas makes it: for
+ * tests of the solvers against each other and against the assembled matrix. */
+int ab_idas_newton_solve(int nq, const double *p, void *rjac, void *rjac_work, void *rjac_sp, void *mass, void *mass_work,
+                         void *mass_sp, const double *y0, const double *yp0, double cj, int newton, int n_blocks,
+                         const long long *blocks, const double *b, double *x_out) {
+  ab_data d;
+  memset(&d, 0, sizeof d);
+  d.nq = nq;
+  d.n = 2 * (ci)nq;
+  d.p = p;
+  d.newton = newton;
+  d.n_blocks = n_blocks;
+  d.blocks = blocks;
+  int flag = -1000;
+  SUNContext ctx = NULL;
+  SUNMatrix A = NULL;
+  SUNLinearSolver LS = NULL;
+  N_Vector y = NULL, yp = NULL, bv = NULL, x = NULL;
+  if (nq <= 0 || newton < NEWTON_FULL || newton > NEWTON_SPARSE || fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) ||
+      fun_init(&d.mass, mass, mass_work, mass_sp, 1) || !blocks_square(&d) || ida_pattern(&d) ||
+      SUNContext_Create(NULL, &ctx))
+    goto done;
+  A = SUNSparseMatrix(d.n, d.n, d.nnz, CSC_MAT, ctx);
+  y = N_VNew_Serial(d.n, ctx);
+  yp = N_VNew_Serial(d.n, ctx);
+  bv = N_VNew_Serial(d.n, ctx);
+  x = N_VNew_Serial(d.n, ctx);
+  if (!A || !y || !yp || !bv || !x) goto done;
+  memcpy(N_VGetArrayPointer(y), y0, (size_t)d.n * sizeof(double));
+  memcpy(N_VGetArrayPointer(yp), yp0, (size_t)d.n * sizeof(double));
+  memcpy(N_VGetArrayPointer(bv), b, (size_t)d.n * sizeof(double));
+  LS = newton == NEWTON_FULL ? SUNLinSol_KLU(y, A, ctx) : reduced_new(&d, ctx);
+  if (!LS) { flag = newton == NEWTON_ARROW ? NOT_ARROW : -1000; goto done; }
+  if ((flag = ida_jac(0.0, cj, y, yp, NULL, A, &d, NULL, NULL, NULL)) || (flag = SUNLinSolInitialize(LS)) ||
+      (flag = SUNLinSolSetup(LS, A)) || (flag = SUNLinSolSolve(LS, A, x, bv, 0.0)))
+    goto done;
+  memcpy(x_out, N_VGetArrayPointer(x), (size_t)d.n * sizeof(double));
+  flag = 0;
+done:
+  if (LS) SUNLinSolFree(LS);
+  if (A) SUNMatDestroy(A);
+  if (y) N_VDestroy(y);
+  if (yp) N_VDestroy(yp);
+  if (bv) N_VDestroy(bv);
+  if (x) N_VDestroy(x);
   if (ctx) SUNContext_Free(&ctx);
   ida_data_free(&d);
   return flag;
