@@ -387,3 +387,15 @@ def test_ctrl_c_stops_a_direct_run_promptly_with_exit_130(tmp_path):
         raise AssertionError("Ctrl-C was not honoured while the phase ran in C") from None
     assert proc.returncode == 130, err
     assert out == "" and "Traceback" not in err and "Exception ignored" not in err
+
+
+@pytest.mark.parametrize("n", [1, 7, 52, 641])
+def test_the_drivers_vector_kernels_do_what_sundialss_do(n):
+    """Every kernel the driver installs against SUNDIALS's serial one (aliased cases included):
+    the same numbers to rounding (measured: identical; the sums run in the same order)."""
+    rng = np.random.default_rng(n)
+    got = direct.vector_kernels_against_sundials(rng.standard_normal(n), rng.standard_normal(n) + 4.0,
+                                                 rng.uniform(0.5, 2.0, n))
+    assert len(got) == 21
+    bad = {k: v for k, v in got.items() if not v <= 1e-14}
+    assert not bad, bad

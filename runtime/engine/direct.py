@@ -110,6 +110,9 @@ def driver() -> ctypes.CDLL:
     lib.ab_idas_newton_solve.restype = ctypes.c_int
     lib.ab_idas_newton_solve.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, ctypes.c_int, ctypes.c_int,
                                          _LL, _P, _P]
+    lib.ab_check_vector_ops.restype = ctypes.c_int
+    lib.ab_check_vector_ops.argtypes = [ctypes.c_int, _P, _P, _P, _P]
+    lib.ab_vector_op_names.restype = ctypes.c_char_p
     lib.ab_outputs.restype = ctypes.c_int
     lib.ab_outputs.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, _V, _V, _V, ctypes.c_int, _P, ctypes.c_long]
     _LOADED[source_key] = lib
@@ -328,6 +331,20 @@ def idas_newton_solve(model, p, x, xd, cj: float, b, newton: str) -> np.ndarray:
     if flag:
         raise IntegrationError(f"the {newton} Newton solve failed (flag {flag})", t_reached=0.0)
     return out
+
+
+def vector_kernels_against_sundials(x, y, w) -> dict[str, float]:
+    """The driver's serial vector kernels (installed in every integrator's vectors) against SUNDIALS's
+    own on x, y, w (1-D, one length; w > 0, y without zeros): per operation, the largest
+    |ours - theirs| / (1 + |theirs|).  For tests."""
+    lib = driver()
+    args = [np.ascontiguousarray(a, dtype=float) for a in (x, y, w)]
+    names = lib.ab_vector_op_names().decode().split()
+    diff = np.full(len(names), np.nan)
+    k = lib.ab_check_vector_ops(len(args[0]), *map(_ptr, args), _ptr(diff))
+    if k != len(names):
+        raise IntegrationError(f"the vector kernel check failed ({k})", t_reached=0.0)
+    return dict(zip(names, diff.tolist()))
 
 
 def outputs_on_grid(model, p, xs) -> tuple[np.ndarray, np.ndarray]:

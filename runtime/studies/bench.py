@@ -307,11 +307,22 @@ def _phase_loads(phases) -> list[list[float]]:
     return [[round(ph.summary()["peak_bearing_load_N"], 4), round(ph.summary()["final_bearing_load_N"], 4)] for ph in phases]
 
 
-def table3_integrators(repeats: int = 3, rtol: float = 1e-6, reference_rtol: float = 1e-9) -> dict:
-    """Table 3 (3.5 s at 15000 rpm, blades 3 and 4 lost at 0.5 s and 2.0 s, with AB), in-process:
-    LSODA on the compiled f and Jacobian (today's path), CVODES through CasADi on the same compiled
-    functions (runtime/engine/sundials.py) and, once, CVODES on the CasADi-VM functions; runs alternated.
-    Peaks and final loads of each phase, against a reference run (LSODA at ``reference_rtol``)."""
+#: Table 3's runs by integrator: (key, integrator, options)
+TABLE3_RUNS = (("lsoda", "lsoda", None), ("cvodes", "cvodes", None), ("cvodes-direct", "cvodes-direct", None),
+               ("idas-direct", "idas-direct", None), ("idas-direct-full", "idas-direct", {"newton": "full"}))
+
+
+def table3_integrators(repeats: int = 2, members: int = 5, rtol: float = 1e-6, reference_rtol: float = 1e-9) -> dict:
+    """Table 3 (3.5 s at 15000 rpm, blades 3 and 4 lost at 0.5 s and 2.0 s, with AB), in-process, by
+    integrator (``TABLE3_RUNS``; LSODA on the compiled f and Jacobian is today's path), and once CVODES
+    on the CasADi-VM functions.
+
+    The run is sensitive to its start: 1e-13 relative on x0 decides whether the balls have settled by
+    2.0 s (a phase 2 final load near 2 N, ~37000 IDAS steps) or not (near 50 N, ~50000 steps), and the
+    phase 3 transient with it.  Every integrator therefore runs the same ``members`` starts, x0 (1 + k
+    1e-12) for k = 0 .. members - 1, ``repeats`` times, integrators alternated; walls and counts are
+    medians over members and repeats, loads are per member.  Reference: LSODA at ``reference_rtol``
+    from x0."""
     from ..engine import simulate as sim
     from ..engine.analysis import model_of
     from ..engine.compiled import CompiledModel
@@ -319,24 +330,36 @@ def table3_integrators(repeats: int = 3, rtol: float = 1e-6, reference_rtol: flo
 
     cfg = defaults()
     x0, _ = sim.initial_state(cfg, 15000.0)
+    x0 = np.asarray(x0, dtype=float)
     events = [sim.Event(0.5, 3), sim.Event(2.0, 4)]
     sts = (cfg.structure, cfg.structure.without(3), cfg.structure.without(3, 4))
     vm = {st: CompiledModel.open(st, model_of(st).source_dir, None, None) for st in sts}
     p_of = lambda m: cfg.parameters(15000.0, m.structure.present)
+    starts = [x0 * (1.0 + k * 1e-12) for k in range(members)]
 
-    def run(load_model, integrator, rt=rtol):
+    def run(load_model, integrator, x, options=None, rt=rtol):
         t = time.perf_counter()
-        phases = sim.simulate(load_model, cfg.structure, p_of, x0, 3.5, events, 15000.0, 40, rt, None, integrator)
+        phases = sim.simulate(load_model, cfg.structure, p_of, x, 3.5, events, 15000.0, 40, rt, None, integrator,
+                              options=options)
         return time.perf_counter() - t, phases
 
-    walls = {"lsoda": [], "cvodes": [], "cvodes-direct": [], "idas-direct": []}
+    walls = {k: [] for k, _, _ in TABLE3_RUNS}
+    counts = {k: [] for k in walls}
+    loads = {k: [None] * members for k in walls}
+    inside = {k: [] for k in walls}
     last = {}
     for _ in range(repeats):
-        for k in walls:
-            w, last[k] = run(model_of, k)
-            walls[k].append(w)
-    w_vm, last["cvodes_vm"] = run(vm.__getitem__, "cvodes")
-    _, ref = run(model_of, "lsoda", reference_rtol)
+        for i, x in enumerate(starts):
+            for k, integrator, options in TABLE3_RUNS:
+                w, ph = run(model_of, integrator, x, options)
+                walls[k].append(w)
+                counts[k].append({"n_rhs": sum(p.n_rhs for p in ph), "n_jac": sum(p.n_jac for p in ph),
+                                  "n_steps": sum(p.n_steps for p in ph)})
+                loads[k][i] = _phase_loads(ph)
+                inside[k].append(sum(p.seconds_inside for p in ph) / w)
+                last[k] = ph
+    w_vm, ph_vm = run(vm.__getitem__, "cvodes", x0)
+    _, ref = run(model_of, "lsoda", x0, rt=reference_rtol)
 
     def lsoda_inside(phases) -> float:  # counts x the median cost of one bare C call, as ``table3``
         total = 0.0
@@ -349,15 +372,16 @@ def table3_integrators(repeats: int = 3, rtol: float = 1e-6, reference_rtol: flo
             total += ph.n_rhs * c_f + ph.n_jac * c_j + len(ph.t) * c_o
         return total
 
-    out = {"rtol": rtol, "reference_rtol": reference_rtol, "wall": {k: stats(v) for k, v in walls.items()},
-           "wall_cvodes_vm": w_vm, "loads": {k: _phase_loads(v) for k, v in last.items()}, "reference_loads": _phase_loads(ref),
-           "counts": {k: {"n_rhs": sum(ph.n_rhs for ph in v), "n_jac": sum(ph.n_jac for ph in v),
-                          "n_steps": sum(ph.n_steps for ph in v)} for k, v in last.items()}}
-    med = {k: v["median"] for k, v in out["wall"].items()}
-    out["share_compiled"] = {"lsoda": lsoda_inside(last["lsoda"]) / med["lsoda"],
-                             **{k: sum(ph.seconds_inside for ph in last[k]) / walls[k][-1]
-                                for k in ("cvodes", "cvodes-direct", "idas-direct")}}
-    print("  table3: " + ", ".join(f"{k} {v:.2f} s" for k, v in med.items()) + f", cvodes+VM {w_vm:.2f} s", file=sys.stderr)
+    med = lambda v: float(statistics.median(v))
+    out = {"rtol": rtol, "reference_rtol": reference_rtol, "members": members, "repeats": repeats,
+           "wall": {k: stats(v) for k, v in walls.items()}, "wall_cvodes_vm": w_vm,
+           "loads": loads, "loads_cvodes_vm": _phase_loads(ph_vm), "reference_loads": _phase_loads(ref),
+           "counts": {k: {c: med([r[c] for r in v]) for c in ("n_rhs", "n_jac", "n_steps")} for k, v in counts.items()},
+           "steps_range": {k: [min(r["n_steps"] for r in v), max(r["n_steps"] for r in v)] for k, v in counts.items()}}
+    lsoda_share = lsoda_inside(last["lsoda"]) / walls["lsoda"][-1]
+    out["share_compiled"] = {"lsoda": lsoda_share, **{k: med(v) for k, v in inside.items() if k != "lsoda"}}
+    print("  table3: " + ", ".join(f"{k} {v['median']:.2f} s" for k, v in out["wall"].items())
+          + f", cvodes+VM {w_vm:.2f} s", file=sys.stderr)
     return out
 
 
@@ -777,28 +801,40 @@ def render(r: dict) -> str:
         t = r["table3_integrators"]
         med = {k: v["median"] for k, v in t["wall"].items()}
         labels = {"lsoda": "LSODA, compiled f and Jacobian (today's path)", "cvodes": "CVODES via CasADi, compiled f and Jacobian",
-                  "cvodes_vm": "CVODES via CasADi, CasADi-VM f and Jacobian",
-                  "cvodes-direct": "CVODES from C (direct.py), dense LU", "idas-direct": "IDAS from C (direct.py), residual form, KLU"}
+                  "cvodes-direct": "CVODES from C (direct.py), dense LU",
+                  "idas-direct": "IDAS from C (direct.py), residual form, block-arrow Newton solves",
+                  "idas-direct-full": "IDAS from C, KLU on the 2N x 2N Newton matrix (before)"}
         labels = {k: v for k, v in labels.items() if k in t["counts"]}
-        walls = {k: _s(t["wall"][k]) for k in labels if k in t["wall"]}
-        walls["cvodes_vm"] = f"{t['wall_cvodes_vm']:.2f} (once)"
+
+        def span(L, phase, i):  # min-max over the members
+            v = [m[phase][i] for m in L]
+            return f"{min(v):.2f}" if max(v) - min(v) < 0.005 else f"{min(v):.2f}-{max(v):.2f}"
+
         out += [f"## Table 3 run by integrator (3.5 s at 15000 rpm, two losses, with AB; rtol {t['rtol']:g}, in-process)", "",
-                "| integrator | wall (s) | f | Jacobian | steps | phase 2 peak / final (N) | phase 3 peak / final (N) |",
+                f"Each integrator ran the same {t['members']} starts x0 (1 + k 1e-12), k = 0..{t['members'] - 1}, "
+                f"{t['repeats']} times, integrators alternated: walls, f, Jacobians and steps are medians over the "
+                f"{t['members'] * t['repeats']} runs, loads the range over the starts.", "",
+                "| integrator | wall (s) | f | Jacobian | steps (range) | phase 2 peak / final (N) | phase 3 peak / final (N) |",
                 "|---|---|---|---|---|---|---|"]
         for k, label in labels.items():
-            c, L = t["counts"][k], t["loads"][k]
-            out.append(f"| {label} | {walls[k]} | {c['n_rhs']} | {c['n_jac']} | {c['n_steps'] or 'n/a'} | "
-                       f"{L[1][0]:.2f} / {L[1][1]:.2f} | {L[2][0]:.2f} / {L[2][1]:.2f} |")
-        R = t["reference_loads"]
-        out += [f"| reference: LSODA at rtol {t['reference_rtol']:g} | | | | | {R[1][0]:.2f} / {R[1][1]:.2f} | {R[2][0]:.2f} / {R[2][1]:.2f} |", "",
+            c, L, sr = t["counts"][k], t["loads"][k], t["steps_range"][k]
+            steps = f"{c['n_steps']:.0f} ({sr[0]}-{sr[1]})" if c["n_steps"] else "n/a"
+            out.append(f"| {label} | {_s(t['wall'][k])} | {c['n_rhs']:.0f} | {c['n_jac']:.0f} | {steps} | "
+                       f"{span(L, 1, 0)} / {span(L, 1, 1)} | {span(L, 2, 0)} / {span(L, 2, 1)} |")
+        V, R = t["loads_cvodes_vm"], t["reference_loads"]
+        out += [f"| CVODES via CasADi, CasADi-VM f and Jacobian (x0 only, once) | {t['wall_cvodes_vm']:.2f} | | | | "
+                f"{V[1][0]:.2f} / {V[1][1]:.2f} | {V[2][0]:.2f} / {V[2][1]:.2f} |",
+                f"| reference: LSODA at rtol {t['reference_rtol']:g} (x0) | | | | | {R[1][0]:.2f} / {R[1][1]:.2f} | {R[2][0]:.2f} / {R[2][1]:.2f} |", "",
                 "Ratios of medians, LSODA / each: " + ", ".join(f"{k} **{med['lsoda'] / med[k]:.2f}x**" for k in med if k != "lsoda")
                 + f"; CVODES-VM / CVODES (compiled): {t['wall_cvodes_vm'] / med['cvodes']:.1f}x. Share of wall time inside "
                 f"compiled code: LSODA {100 * t['share_compiled']['lsoda']:.0f}% (counts x the median cost of one bare call), "
                 + ", ".join(f"{k} {100 * v:.0f}%" for k, v in t["share_compiled"].items() if k != "lsoda")
-                + " (time inside the integrator call and the outputs on the grid). "
-                "The phase 2 final load (mean of 1.9-2.0 s) is of balls still moving and the phase 3 peak follows from "
-                "where they are at 2.0 s: both vary by several percent between integrators and tolerances (compare the "
-                "reference row); the phase 2 peak and the phase 3 steady load do not.", ""]
+                + " (time inside the integrator calls and the outputs on the grid, median over the runs). "
+                "The phase 2 peak and the phase 3 steady load are the same from every start and integrator. The phase 2 "
+                "final load (mean of 1.9-2.0 s) is not: whether the balls have settled by 2.0 s turns on 1e-13 of x0 "
+                "(near 2 N if they have, near 50 N if not), and the phase 3 peak and the steps of both phases follow. "
+                "This is the run's own sensitivity, the same for every integrator, which is why they are compared over "
+                "the same starts.", ""]
     if "transient" in r:
         t = r["transient"]
         labels = {"lsoda": "LSODA, compiled", "cvodes": "CVODES via CasADi, compiled", "cvodes_vm": "CVODES via CasADi, CasADi VM",
@@ -935,7 +971,7 @@ def main(argv=None) -> int:
         "eval": lambda: eval_costs(blades=(8,) if args.quick else (8, 32, 64)),
         "exactf": lambda: exact_cost(repeats=5 if args.quick else 9),
         "table3": lambda: table3(repeats=2 if args.quick else 5),
-        "table3_integrators": lambda: table3_integrators(repeats=2 if args.quick else 3),
+        "table3_integrators": lambda: table3_integrators(repeats=1 if args.quick else 2, members=2 if args.quick else 5),
         "transient": lambda: transient_whole_process(3 if args.quick else 5),
         "sweep": lambda: sweep_throughput(),
         "fixed": lambda: fixed_point_costs(rep),

@@ -72,6 +72,177 @@ static int tick(progress_t progress, double *last, double t) {
   return progress(t) ? INTERRUPTED : 0;
 }
 
+/* ---- serial vector kernels ------------------------------------------------------------------
+ * Debian's SUNDIALS 6.4.1 (libsundials-dev, bookworm) is compiled without optimisation: its serial
+ * N_Vector kernels, where CVODES and IDAS spend nearly all of their own time, spill every variable
+ * to the stack (about 21 instructions per element, callgrind).  fast_ops installs these, compiled
+ * with the driver's flags, into a vector's operations table; clones copy the table, so every vector
+ * an integrator makes from y uses them.  Each does what the SUNDIALS operation of the same name
+ * documents, with the aliasing it allows; a test compares each with SUNDIALS's own on random
+ * vectors. */
+#define LEN(v) NV_LENGTH_S(v)
+#define DAT(v) NV_DATA_S(v)
+
+static void k_linearsum(sunrealtype a, N_Vector x, sunrealtype b, N_Vector y, N_Vector z) {
+  sunindextype n = LEN(x);
+  const double *xd = DAT(x), *yd = DAT(y);
+  double *zd = DAT(z);
+  for (sunindextype i = 0; i < n; i++) zd[i] = a * xd[i] + b * yd[i];
+}
+static void k_const(sunrealtype c, N_Vector z) {
+  sunindextype n = LEN(z);
+  double *zd = DAT(z);
+  for (sunindextype i = 0; i < n; i++) zd[i] = c;
+}
+static void k_prod(N_Vector x, N_Vector y, N_Vector z) {
+  sunindextype n = LEN(x);
+  const double *xd = DAT(x), *yd = DAT(y);
+  double *zd = DAT(z);
+  for (sunindextype i = 0; i < n; i++) zd[i] = xd[i] * yd[i];
+}
+static void k_div(N_Vector x, N_Vector y, N_Vector z) {
+  sunindextype n = LEN(x);
+  const double *xd = DAT(x), *yd = DAT(y);
+  double *zd = DAT(z);
+  for (sunindextype i = 0; i < n; i++) zd[i] = xd[i] / yd[i];
+}
+static void k_scale(sunrealtype c, N_Vector x, N_Vector z) {
+  sunindextype n = LEN(x);
+  const double *xd = DAT(x);
+  double *zd = DAT(z);
+  for (sunindextype i = 0; i < n; i++) zd[i] = c * xd[i];
+}
+static void k_abs(N_Vector x, N_Vector z) {
+  sunindextype n = LEN(x);
+  const double *xd = DAT(x);
+  double *zd = DAT(z);
+  for (sunindextype i = 0; i < n; i++) zd[i] = fabs(xd[i]);
+}
+static void k_inv(N_Vector x, N_Vector z) {
+  sunindextype n = LEN(x);
+  const double *xd = DAT(x);
+  double *zd = DAT(z);
+  for (sunindextype i = 0; i < n; i++) zd[i] = 1.0 / xd[i];
+}
+static void k_addconst(N_Vector x, sunrealtype b, N_Vector z) {
+  sunindextype n = LEN(x);
+  const double *xd = DAT(x);
+  double *zd = DAT(z);
+  for (sunindextype i = 0; i < n; i++) zd[i] = xd[i] + b;
+}
+static sunrealtype k_maxnorm(N_Vector x) {
+  sunindextype n = LEN(x);
+  const double *xd = DAT(x);
+  double m = 0.0;
+  for (sunindextype i = 0; i < n; i++) m = fabs(xd[i]) > m ? fabs(xd[i]) : m;
+  return m;
+}
+static sunrealtype k_wsqrsumlocal(N_Vector x, N_Vector w) {
+  sunindextype n = LEN(x);
+  const double *xd = DAT(x), *wd = DAT(w);
+  double s = 0.0;
+  for (sunindextype i = 0; i < n; i++) { double p = xd[i] * wd[i]; s += p * p; }
+  return s;
+}
+static sunrealtype k_wrmsnorm(N_Vector x, N_Vector w) { return sqrt(k_wsqrsumlocal(x, w) / (double)LEN(x)); }
+/* z = sum_k c[k] X[k]; z may be X[0] (and no other), as SUNDIALS documents */
+static int k_linearcombination(int nv, sunrealtype *c, N_Vector *X, N_Vector z) {
+  sunindextype n = LEN(z);
+  double *zd = DAT(z);
+  int k = 1;
+  if (X[0] == z) {
+    if (c[0] != 1.0) k_scale(c[0], z, z);
+  } else if (nv > 1) {
+    k_linearsum(c[0], X[0], c[1], X[1], z);
+    k = 2;
+  } else {
+    k_scale(c[0], X[0], z);
+  }
+  for (; k < nv; k++) {
+    const double *xd = DAT(X[k]);
+    double ck = c[k];
+    for (sunindextype i = 0; i < n; i++) zd[i] += ck * xd[i];
+  }
+  return 0;
+}
+static int k_scaleaddmulti(int nv, sunrealtype *a, N_Vector x, N_Vector *Y, N_Vector *Z) {
+  sunindextype n = LEN(x);
+  const double *xd = DAT(x);
+  for (sunindextype i = 0; i < n; i++) {
+    double xi = xd[i];
+    for (int k = 0; k < nv; k++) DAT(Z[k])[i] = a[k] * xi + DAT(Y[k])[i];
+  }
+  return 0;
+}
+static int k_linearsumvectorarray(int nv, sunrealtype a, N_Vector *X, sunrealtype b, N_Vector *Y, N_Vector *Z) {
+  for (int k = 0; k < nv; k++) k_linearsum(a, X[k], b, Y[k], Z[k]);
+  return 0;
+}
+static int k_scalevectorarray(int nv, sunrealtype *c, N_Vector *X, N_Vector *Z) {
+  for (int k = 0; k < nv; k++) k_scale(c[k], X[k], Z[k]);
+  return 0;
+}
+static int k_constvectorarray(int nv, sunrealtype c, N_Vector *Z) {
+  for (int k = 0; k < nv; k++) k_const(c, Z[k]);
+  return 0;
+}
+static int k_wrmsnormvectorarray(int nv, N_Vector *X, N_Vector *W, sunrealtype *nrm) {
+  for (int k = 0; k < nv; k++) nrm[k] = k_wrmsnorm(X[k], W[k]);
+  return 0;
+}
+static int k_scaleaddmultivectorarray(int nvec, int nsum, sunrealtype *a, N_Vector *X, N_Vector **Y, N_Vector **Z) {
+  for (int i = 0; i < nvec; i++) { /* Z[j][i] = a[j] X[i] + Y[j][i] */
+    sunindextype n = LEN(X[i]);
+    const double *xd = DAT(X[i]);
+    for (sunindextype e = 0; e < n; e++) {
+      double xe = xd[e];
+      for (int j = 0; j < nsum; j++) DAT(Z[j][i])[e] = a[j] * xe + DAT(Y[j][i])[e];
+    }
+  }
+  return 0;
+}
+static int k_linearcombinationvectorarray(int nvec, int nsum, sunrealtype *c, N_Vector **X, N_Vector *Z) {
+  for (int i = 0; i < nvec; i++) { /* Z[i] = sum_j c[j] X[j][i] */
+    sunindextype n = LEN(Z[i]);
+    double *zd = DAT(Z[i]);
+    for (sunindextype e = 0; e < n; e++) {
+      double s = 0.0;
+      for (int j = 0; j < nsum; j++) s += c[j] * DAT(X[j][i])[e];
+      zd[e] = s;
+    }
+  }
+  return 0;
+}
+
+static void fast_ops(N_Vector v) {
+  struct _generic_N_Vector_Ops *o = v->ops;
+  o->nvlinearsum = k_linearsum;
+  o->nvconst = k_const;
+  o->nvprod = k_prod;
+  o->nvdiv = k_div;
+  o->nvscale = k_scale;
+  o->nvabs = k_abs;
+  o->nvinv = k_inv;
+  o->nvaddconst = k_addconst;
+  o->nvmaxnorm = k_maxnorm;
+  o->nvwrmsnorm = k_wrmsnorm;
+  o->nvwsqrsumlocal = k_wsqrsumlocal;
+  o->nvlinearcombination = k_linearcombination;
+  o->nvscaleaddmulti = k_scaleaddmulti;
+  o->nvlinearsumvectorarray = k_linearsumvectorarray;
+  o->nvscalevectorarray = k_scalevectorarray;
+  o->nvconstvectorarray = k_constvectorarray;
+  o->nvwrmsnormvectorarray = k_wrmsnormvectorarray;
+  o->nvscaleaddmultivectorarray = k_scaleaddmultivectorarray;
+  o->nvlinearcombinationvectorarray = k_linearcombinationvectorarray;
+}
+
+static N_Vector new_vector(sunindextype n, SUNContext ctx) {
+  N_Vector v = N_VNew_Serial(n, ctx);
+  if (v) fast_ops(v);
+  return v;
+}
+
 /* One function of the generated library: entry points, work arrays, output patterns. */
 typedef struct {
   cfun_t fn;
@@ -244,8 +415,8 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
   }
   if ((flag = SUNContext_Create(NULL, &ctx))) goto done;
   flag = -1000;
-  y = N_VNew_Serial(n, ctx);
-  tol = N_VNew_Serial(n, ctx);
+  y = new_vector(n, ctx);
+  tol = new_vector(n, ctx);
   if (!y || !tol) goto done;
   memcpy(N_VGetArrayPointer(y), x0, (size_t)n * sizeof(double));
   memcpy(N_VGetArrayPointer(tol), atol, (size_t)n * sizeof(double));
@@ -727,8 +898,8 @@ static SUNLinearSolver reduced_new(ab_data *d, SUNContext ctx) {
   S->content = r;
   if (!r) { reduced_free(S); return NULL; }
   r->d = d;
-  r->u = N_VNew_Serial(d->nq, ctx);
-  r->rhs = N_VNew_Serial(d->nq, ctx);
+  r->u = new_vector(d->nq, ctx);
+  r->rhs = new_vector(d->nq, ctx);
   int ok = r->u && r->rhs;
   if (ok && d->newton == NEWTON_ARROW) {
     ok = (r->arrow = arrow_new(d)) != NULL;
@@ -773,9 +944,9 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
   }
   if ((flag = SUNContext_Create(NULL, &ctx))) goto done;
   flag = -1000;
-  y = N_VNew_Serial(n, ctx);
-  yp = N_VNew_Serial(n, ctx);
-  tol = N_VNew_Serial(n, ctx);
+  y = new_vector(n, ctx);
+  yp = new_vector(n, ctx);
+  tol = new_vector(n, ctx);
   /* the reduced solver forms its own matrix: IDAS gets a placeholder it only zeroes */
   A = SUNSparseMatrix(n, n, newton == NEWTON_FULL ? d.nnz : 1, CSC_MAT, ctx);
   if (!y || !yp || !tol || !A) goto done;
@@ -846,8 +1017,8 @@ int ab_idas_matrix(int nq, const double *p, void *rjac, void *rjac_work, void *r
       !blocks_square(&d) || ida_pattern(&d) || SUNContext_Create(NULL, &ctx))
     goto done;
   A = SUNSparseMatrix(d.n, d.n, d.nnz, CSC_MAT, ctx);
-  y = N_VNew_Serial(d.n, ctx);
-  yp = N_VNew_Serial(d.n, ctx);
+  y = new_vector(d.n, ctx);
+  yp = new_vector(d.n, ctx);
   if (!A || !y || !yp) goto done;
   memcpy(N_VGetArrayPointer(y), y0, (size_t)d.n * sizeof(double));
   memcpy(N_VGetArrayPointer(yp), yp0, (size_t)d.n * sizeof(double));
@@ -893,10 +1064,10 @@ int ab_idas_newton_solve(int nq, const double *p, void *rjac, void *rjac_work, v
       SUNContext_Create(NULL, &ctx))
     goto done;
   A = SUNSparseMatrix(d.n, d.n, d.nnz, CSC_MAT, ctx);
-  y = N_VNew_Serial(d.n, ctx);
-  yp = N_VNew_Serial(d.n, ctx);
-  bv = N_VNew_Serial(d.n, ctx);
-  x = N_VNew_Serial(d.n, ctx);
+  y = new_vector(d.n, ctx);
+  yp = new_vector(d.n, ctx);
+  bv = new_vector(d.n, ctx);
+  x = new_vector(d.n, ctx);
   if (!A || !y || !yp || !bv || !x) goto done;
   memcpy(N_VGetArrayPointer(y), y0, (size_t)d.n * sizeof(double));
   memcpy(N_VGetArrayPointer(yp), yp0, (size_t)d.n * sizeof(double));
@@ -949,6 +1120,90 @@ int ab_outputs(int n, int n_points, const double *xs, const double *p, void *fn,
   }
   fun_free(&f);
   return flag;
+}
+
+/* The driver's vector kernels against SUNDIALS's serial ones on x, y, w (n each, w > 0, y != 0):
+ * diff[i] is the largest |ours - theirs| / (1 + |theirs|) of operation i, in the order of the names
+ * ab_vector_op_names lists (aliased cases included); returns the number of operations, or -1. */
+static const char *OP_NAMES = "linearsum linearsum_alias_z_x const prod div scale abs inv addconst maxnorm wrmsnorm "
+                              "wsqrsumlocal linearcombination linearcombination_alias_z_x0 scaleaddmulti "
+                              "linearsumvectorarray scalevectorarray constvectorarray wrmsnormvectorarray scaleaddmultivectorarray "
+                              "linearcombinationvectorarray";
+const char *ab_vector_op_names(void) { return OP_NAMES; }
+
+static double vdiff(N_Vector a, N_Vector b) {
+  double m = 0.0;
+  for (sunindextype i = 0; i < LEN(a); i++) {
+    double d = fabs(DAT(a)[i] - DAT(b)[i]) / (1.0 + fabs(DAT(b)[i]));
+    m = d > m ? d : m;
+  }
+  return m;
+}
+static double sdiff(double a, double b) { return fabs(a - b) / (1.0 + fabs(b)); }
+
+int ab_check_vector_ops(int n, const double *x0, const double *y0, const double *w0, double *diff) {
+  SUNContext ctx = NULL;
+  if (n < 1 || SUNContext_Create(NULL, &ctx)) return -1;
+  N_Vector v[9];
+  for (int i = 0; i < 9; i++) v[i] = N_VNew_Serial(n, ctx); /* the library's own ops */
+  N_Vector x = v[0], y = v[1], w = v[2], z1 = v[3], z2 = v[4], a1 = v[5], a2 = v[6], b1 = v[7], b2 = v[8];
+  int k = 0, ok = 1;
+  for (int i = 0; i < 9; i++) ok = ok && v[i];
+  if (!ok) goto done;
+  memcpy(DAT(x), x0, (size_t)n * sizeof(double));
+  memcpy(DAT(y), y0, (size_t)n * sizeof(double));
+  memcpy(DAT(w), w0, (size_t)n * sizeof(double));
+  double c[3] = {0.7, -1.3, 2.1};
+#define COPY(dst, src) memcpy(DAT(dst), DAT(src), (size_t)n * sizeof(double))
+  N_VLinearSum_Serial(0.3, x, -2.0, y, z1); k_linearsum(0.3, x, -2.0, y, z2); diff[k++] = vdiff(z2, z1);
+  COPY(z1, x); COPY(z2, x); N_VLinearSum_Serial(0.3, z1, -2.0, y, z1); k_linearsum(0.3, z2, -2.0, y, z2);
+  diff[k++] = vdiff(z2, z1);
+  N_VConst_Serial(1.5, z1); k_const(1.5, z2); diff[k++] = vdiff(z2, z1);
+  N_VProd_Serial(x, y, z1); k_prod(x, y, z2); diff[k++] = vdiff(z2, z1);
+  N_VDiv_Serial(x, y, z1); k_div(x, y, z2); diff[k++] = vdiff(z2, z1);
+  N_VScale_Serial(-0.4, x, z1); k_scale(-0.4, x, z2); diff[k++] = vdiff(z2, z1);
+  N_VAbs_Serial(x, z1); k_abs(x, z2); diff[k++] = vdiff(z2, z1);
+  N_VInv_Serial(y, z1); k_inv(y, z2); diff[k++] = vdiff(z2, z1);
+  N_VAddConst_Serial(x, 0.25, z1); k_addconst(x, 0.25, z2); diff[k++] = vdiff(z2, z1);
+  diff[k++] = sdiff(k_maxnorm(x), N_VMaxNorm_Serial(x));
+  diff[k++] = sdiff(k_wrmsnorm(x, w), N_VWrmsNorm_Serial(x, w));
+  diff[k++] = sdiff(k_wsqrsumlocal(x, w), N_VWSqrSumLocal_Serial(x, w));
+  N_Vector X1[3] = {x, y, w};
+  N_VLinearCombination_Serial(3, c, X1, z1); k_linearcombination(3, c, X1, z2); diff[k++] = vdiff(z2, z1);
+  COPY(z1, x); COPY(z2, x);
+  N_Vector XA[3] = {z1, y, w}, XB[3] = {z2, y, w};
+  N_VLinearCombination_Serial(3, c, XA, z1); k_linearcombination(3, c, XB, z2); diff[k++] = vdiff(z2, z1);
+  N_Vector Y2[2] = {y, w}, ZA[2] = {a1, a2}, ZB[2] = {b1, b2};
+  N_VScaleAddMulti_Serial(2, c, x, Y2, ZA); k_scaleaddmulti(2, c, x, Y2, ZB);
+  diff[k++] = fmax(vdiff(b1, a1), vdiff(b2, a2));
+  N_Vector X2[2] = {x, y};
+  N_VLinearSumVectorArray_Serial(2, 0.5, X2, -1.5, Y2, ZA); k_linearsumvectorarray(2, 0.5, X2, -1.5, Y2, ZB);
+  diff[k++] = fmax(vdiff(b1, a1), vdiff(b2, a2));
+  N_VScaleVectorArray_Serial(2, c, X2, ZA); k_scalevectorarray(2, c, X2, ZB);
+  diff[k++] = fmax(vdiff(b1, a1), vdiff(b2, a2));
+  N_VConstVectorArray_Serial(2, -0.75, ZA); k_constvectorarray(2, -0.75, ZB);
+  diff[k++] = fmax(vdiff(b1, a1), vdiff(b2, a2));
+  double n1[2], n2[2];
+  N_Vector W2[2] = {w, w};
+  N_VWrmsNormVectorArray_Serial(2, X2, W2, n1); k_wrmsnormvectorarray(2, X2, W2, n2);
+  diff[k++] = fmax(sdiff(n2[0], n1[0]), sdiff(n2[1], n1[1]));
+  /* Z[j][i] = a[j] X[i] + Y[j][i], 2 sums x 1 vector, Y[j][0] distinct */
+  N_Vector Xs[1] = {x}, Ya0[1] = {y}, Ya1[1] = {w}, Za0[1] = {a1}, Za1[1] = {a2}, Zb0[1] = {b1}, Zb1[1] = {b2};
+  N_Vector *Ya[2] = {Ya0, Ya1}, *Za[2] = {Za0, Za1}, *Zb[2] = {Zb0, Zb1};
+  N_VScaleAddMultiVectorArray_Serial(1, 2, c, Xs, Ya, Za); k_scaleaddmultivectorarray(1, 2, c, Xs, Ya, Zb);
+  diff[k++] = fmax(vdiff(b1, a1), vdiff(b2, a2));
+  /* Z[i] = sum_j c[j] X[j][i], 3 sums x 1 vector, X[0][0] the output (the aliasing allowed) */
+  COPY(a1, x); COPY(b1, x);
+  N_Vector La0[1] = {a1}, Lb0[1] = {b1}, L1[1] = {y}, L2[1] = {w};
+  N_Vector *La[3] = {La0, L1, L2}, *Lb[3] = {Lb0, L1, L2};
+  N_VLinearCombinationVectorArray_Serial(1, 3, c, La, La0); k_linearcombinationvectorarray(1, 3, c, Lb, Lb0);
+  diff[k++] = vdiff(b1, a1);
+#undef COPY
+done:
+  for (int i = 0; i < 9; i++)
+    if (v[i]) N_VDestroy(v[i]);
+  SUNContext_Free(&ctx);
+  return ok ? k : -1;
 }
 
 /* 1 when the SUNDIALS this driver runs against is the one its headers described at compile time
