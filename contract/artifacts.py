@@ -43,7 +43,8 @@ MAKEFILE_CFLAGS = CFLAGS + ("-Wall",)
 #: library's name in ``<cache>/bin/sundials-driver-<key>/``, its flags and the libraries it links.
 DRIVER_SOURCE = "sundials_driver.c"
 DRIVER_LIBRARY = "libautobal_sundials.so"
-DRIVER_CFLAGS = CFLAGS + ("-I/usr/include/suitesparse",)
+#: -O3: the driver's own vector kernels and dense LU are its inner loops (vectorised at -O3, not at -O2).
+DRIVER_CFLAGS = ("-O3", "-fPIC", "-I/usr/include/suitesparse")
 DRIVER_LIBS = ("-lsundials_cvodes", "-lsundials_idas", "-lsundials_nvecserial", "-lsundials_sunmatrixdense",
                "-lsundials_sunmatrixsparse", "-lsundials_sunlinsoldense", "-lsundials_sunlinsolklu",
                "-lsundials_sunnonlinsolfixedpoint", "-lm")

@@ -107,17 +107,21 @@ def _hand_made_model(dq, dqd, M, sizes):
 
 
 def test_arrow_solve_pivots_inside_a_component_and_refuses_a_coupling_between_two():
-    """Hub 2 x 2, components of 2 and 1: a component block with a zero first pivot (partial pivoting
-    needed), against a dense solve; then an entry coupling the two components, which the arrow solve
-    refuses (the Schur complement would be wrong) while KLU solves it."""
-    dq = np.array([[4., 1, 1, 0, 2], [1, 3, 0, 1, 1], [1, 0, 0, 2, 0], [0, 1, 3, 1, 0], [2, 1, 0, 0, 5]])
+    """Hub 2 x 2 and components of 2 and 1, or one of 3: component blocks that need row interchanges
+    (a zero first pivot; a zero second pivot after the first elimination), against a dense solve;
+    then an entry coupling two components, which the arrow solve refuses (the Schur complement would
+    be wrong) while KLU solves it."""
     z = np.zeros((5, 5))
     cj = 3.0
-    model = _hand_made_model(dq, z, z, (2, 2, 1))
-    J = direct.idas_newton_matrix(model, np.zeros(1), np.zeros(10), np.zeros(10), cj)
     b = np.arange(1.0, 11.0)
-    got = direct.idas_newton_solve(model, np.zeros(1), np.zeros(10), np.zeros(10), cj, b, "arrow")
-    assert np.allclose(got, np.linalg.solve(J, b), rtol=1e-12, atol=1e-12)
+    zero_first = np.array([[4., 1, 1, 0, 2], [1, 3, 0, 1, 1], [1, 0, 0, 2, 0], [0, 1, 3, 1, 0], [2, 1, 0, 0, 5]])
+    zero_second = np.array([[4., 1, 1, 0, 0], [1, 3, 0, 1, 0], [1, 0, 1, 2, 0], [0, 1, 1, 2, 1], [0, 0, 0, 1, 3]])
+    for dq, sizes in ((zero_first, (2, 2, 1)), (zero_second, (2, 3))):
+        model = _hand_made_model(dq, z, z, sizes)
+        J = direct.idas_newton_matrix(model, np.zeros(1), np.zeros(10), np.zeros(10), cj)
+        got = direct.idas_newton_solve(model, np.zeros(1), np.zeros(10), np.zeros(10), cj, b, "arrow")
+        assert np.allclose(got, np.linalg.solve(J, b), rtol=1e-12, atol=1e-12), sizes
+    dq = zero_first
     coupled = dq.copy()
     coupled[3, 4] = coupled[4, 3] = 0.5  # component 1 (rows 2-3) to component 2 (row 4)
     model = _hand_made_model(coupled, z, z, (2, 2, 1))

@@ -243,6 +243,97 @@ static N_Vector new_vector(sunindextype n, SUNContext ctx) {
   return v;
 }
 
+/* LU with partial pivoting of the column-major n x n a (in place); 1 if singular */
+static int lu_factor(double *a, ci n, ci *piv) {
+  for (ci k = 0; k < n; k++) {
+    ci p = k;
+    for (ci i = k + 1; i < n; i++)
+      if (fabs(a[i + k * n]) > fabs(a[p + k * n])) p = i;
+    piv[k] = p;
+    if (a[p + k * n] == 0.0) return 1;
+    if (p != k)
+      for (ci j = 0; j < n; j++) { double t = a[k + j * n]; a[k + j * n] = a[p + j * n]; a[p + j * n] = t; }
+    double inv = 1.0 / a[k + k * n];
+    for (ci i = k + 1; i < n; i++) a[i + k * n] *= inv;
+    for (ci j = k + 1; j < n; j++) {
+      double akj = a[k + j * n];
+      if (akj != 0.0)
+        for (ci i = k + 1; i < n; i++) a[i + j * n] -= a[i + k * n] * akj;
+    }
+  }
+  return 0;
+}
+
+/* b := A^-1 b from lu_factor's LU (the row interchanges, made on whole rows, all come first) */
+static void lu_solve(const double *a, ci n, const ci *piv, double *b) {
+  for (ci k = 0; k < n; k++)
+    if (piv[k] != k) { double t = b[k]; b[k] = b[piv[k]]; b[piv[k]] = t; }
+  for (ci k = 0; k < n; k++) {
+    double bk = b[k];
+    if (bk != 0.0)
+      for (ci i = k + 1; i < n; i++) b[i] -= a[i + k * n] * bk;
+  }
+  for (ci k = n - 1; k >= 0; k--) {
+    b[k] /= a[k + k * n];
+    for (ci i = 0; i < k; i++) b[i] -= a[i + k * n] * b[k];
+  }
+}
+
+/* Dense LU on the driver's lu_factor / lu_solve, for CVODES's Newton matrix I - gamma df/dx: the
+ * SUNDIALS dense solver is built without optimisation too, and the sensitivities back-substitute
+ * through it once per tangent and iteration. */
+typedef struct {
+  ci n;
+  double *lu;
+  ci *piv;
+} dense_t;
+
+static SUNLinearSolver_Type dense_type(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_DIRECT; }
+static SUNLinearSolver_ID dense_id(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_CUSTOM; }
+static int dense_initialize(SUNLinearSolver S) { (void)S; return SUNLS_SUCCESS; }
+
+static int dense_setup(SUNLinearSolver S, SUNMatrix A) {
+  dense_t *c = S->content;
+  if (SUNDenseMatrix_Rows(A) != c->n || SUNDenseMatrix_Columns(A) != c->n) return SUNLS_ILL_INPUT;
+  memcpy(c->lu, SUNDenseMatrix_Data(A), (size_t)(c->n * c->n) * sizeof(double));
+  return lu_factor(c->lu, c->n, c->piv) ? SUNLS_LUFACT_FAIL : SUNLS_SUCCESS;
+}
+
+static int dense_solve(SUNLinearSolver S, SUNMatrix A, N_Vector x, N_Vector b, sunrealtype tol) {
+  (void)A; (void)tol;
+  dense_t *c = S->content;
+  if (x != b) memcpy(N_VGetArrayPointer(x), N_VGetArrayPointer(b), (size_t)c->n * sizeof(double));
+  lu_solve(c->lu, c->n, c->piv, N_VGetArrayPointer(x));
+  return SUNLS_SUCCESS;
+}
+
+static int dense_free(SUNLinearSolver S) {
+  if (!S) return SUNLS_SUCCESS;
+  dense_t *c = S->content;
+  if (c) { free(c->lu); free(c->piv); free(c); S->content = NULL; }
+  SUNLinSolFreeEmpty(S);
+  return SUNLS_SUCCESS;
+}
+
+static SUNLinearSolver dense_new(ci n, SUNContext ctx) {
+  SUNLinearSolver S = SUNLinSolNewEmpty(ctx);
+  if (!S) return NULL;
+  S->ops->gettype = dense_type;
+  S->ops->getid = dense_id;
+  S->ops->initialize = dense_initialize;
+  S->ops->setup = dense_setup;
+  S->ops->solve = dense_solve;
+  S->ops->free = dense_free;
+  dense_t *c = calloc(1, sizeof *c);
+  S->content = c;
+  if (!c || !(c->lu = malloc((size_t)(n * n) * sizeof(double))) || !(c->piv = malloc((size_t)n * sizeof(ci)))) {
+    dense_free(S);
+    return NULL;
+  }
+  c->n = n;
+  return S;
+}
+
 /* One function of the generated library: entry points, work arrays, output patterns. */
 typedef struct {
   cfun_t fn;
@@ -318,6 +409,9 @@ typedef struct {
   ci nq;              /* N */
   const double *p;
   ab_fun f, jac;      /* CVODES: rhs, rhs_jacobian */
+  ci *run_ptr, *run_row, *run_len, *run_at; /* CVODES sensitivities: df/dx's columns as runs of rows */
+  double *jac_at;     /* CVODES sensitivities: the y of the Jacobian in jac (n) */
+  int n_jac_at;       /* 1 when jac holds df/dx at jac_at */
   ab_fun res, rjac, mass; /* IDAS: dynamic_residual, residual_jacobian, mass_matrix */
   ci *dst_q, *dst_qd, *dst_m, *dst_cj; /* IDAS: positions in the CSC Newton matrix */
   ci nnz, *colptr, *rowval;
@@ -363,16 +457,48 @@ static int cv_jac(sunrealtype t, N_Vector y, N_Vector fy, SUNMatrix J, void *use
   return all_finite(d->jac.val[0], d->jac.nnz[0]) ? 0 : 1;
 }
 
-/* S_i' = (df/dx) S_i, df/dx at y: one compiled Jacobian per call, products over its nonzeros
- * (measured faster than a dense scatter and column axpys at 26 DOF) */
+/* df/dx's pattern as runs of consecutive rows: run r of column j (run_ptr[j] <= r < run_ptr[j + 1])
+ * covers rows run_row[r] .. + run_len[r] - 1, its values from val[run_at[r]] on, so that the products
+ * below are contiguous loops the compiler vectorises (the explicit form's df/dx is [0, I; A, B]). */
+static int jac_runs(ab_data *d) {
+  ci n = d->n, nnz = d->jac.nnz[0];
+  const ci *cp = d->jac.colind[0], *rv = d->jac.row[0];
+  d->run_ptr = malloc((n + 1) * sizeof(ci));
+  d->run_row = malloc((nnz + 1) * sizeof(ci));
+  d->run_len = malloc((nnz + 1) * sizeof(ci));
+  d->run_at = malloc((nnz + 1) * sizeof(ci));
+  d->jac_at = malloc(n * sizeof(double));
+  if (!d->run_ptr || !d->run_row || !d->run_len || !d->run_at || !d->jac_at) return -1;
+  ci r = 0;
+  for (ci j = 0; j < n; j++) {
+    d->run_ptr[j] = r;
+    for (ci k = cp[j]; k < cp[j + 1]; k++) {
+      if (k > cp[j] && rv[k] == rv[k - 1] + 1) { d->run_len[r - 1]++; continue; }
+      d->run_row[r] = rv[k];
+      d->run_len[r] = 1;
+      d->run_at[r] = k;
+      r++;
+    }
+  }
+  d->run_ptr[n] = r;
+  return 0;
+}
+
+/* S_i' = (df/dx) S_i, df/dx at y: one compiled Jacobian per new y (the staggered corrector calls
+ * this at the same y in each of its iterations), products over the runs of its nonzeros. */
 static int cv_sens(int ns, sunrealtype t, N_Vector y, N_Vector ydot, N_Vector *yS, N_Vector *ySdot, void *user,
                    N_Vector t1, N_Vector t2) {
   ab_data *d = user;
   (void)t; (void)ydot; (void)t1; (void)t2;
-  d->jac.arg[0] = N_VGetArrayPointer(y);
-  d->jac.arg[1] = d->p;
-  if (fun_call(&d->jac)) return -1;
-  const ci *cp = d->jac.colind[0], *rv = d->jac.row[0];
+  const double *yv = N_VGetArrayPointer(y);
+  if (d->n_jac_at == 0 || memcmp(d->jac_at, yv, (size_t)d->n * sizeof(double))) {
+    d->jac.arg[0] = yv;
+    d->jac.arg[1] = d->p;
+    d->n_jac_at = 0;
+    if (fun_call(&d->jac)) return -1;
+    memcpy(d->jac_at, yv, (size_t)d->n * sizeof(double));
+    d->n_jac_at = 1;
+  }
   const double *v = d->jac.val[0];
   for (int i = 0; i < ns; i++) {
     const double *s = N_VGetArrayPointer(yS[i]);
@@ -381,7 +507,11 @@ static int cv_sens(int ns, sunrealtype t, N_Vector y, N_Vector ydot, N_Vector *y
     for (ci j = 0; j < d->n; j++) {
       double sj = s[j];
       if (sj == 0.0) continue;
-      for (ci k = cp[j]; k < cp[j + 1]; k++) o[rv[k]] += v[k] * sj;
+      for (ci r = d->run_ptr[j]; r < d->run_ptr[j + 1]; r++) {
+        double *oo = o + d->run_row[r];
+        const double *vv = v + d->run_at[r];
+        for (ci k = 0; k < d->run_len[r]; k++) oo[k] += vv[k] * sj;
+      }
     }
   }
   return 0;
@@ -433,10 +563,11 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
     if (!NLS || (flag = CVodeSetNonlinearSolver(mem, NLS))) goto done;
   } else { /* BDF with Newton on the compiled Jacobian, dense LU */
     A = SUNDenseMatrix(n, n, ctx);
-    LS = A ? SUNLinSol_Dense(y, A, ctx) : NULL;
+    LS = A ? dense_new(n, ctx) : NULL;
     if (!LS || (flag = CVodeSetLinearSolver(mem, LS, A)) || (flag = CVodeSetJacFn(mem, cv_jac))) goto done;
   }
   if (n_sens > 0) {
+    if (jac_runs(&d)) goto done;
     yS = N_VCloneVectorArray(n_sens, y);
     tolS = N_VCloneVectorArray(n_sens, y);
     if (!yS || !tolS) { flag = -1000; goto done; }
@@ -496,6 +627,7 @@ done:
   if (ctx) SUNContext_Free(&ctx);
   fun_free(&d.f);
   fun_free(&d.jac);
+  free(d.run_ptr); free(d.run_row); free(d.run_len); free(d.run_at); free(d.jac_at);
   return flag;
 }
 
@@ -656,38 +788,6 @@ static int ida_jac(sunrealtype t, sunrealtype cj, N_Vector yy, N_Vector yp, N_Ve
  * hub and itself only, so NEWTON_ARROW factors each component's diagonal block, forms the hub's Schur
  * complement S = K_hh - sum_c K_hc K_cc^-1 K_ch and solves by block elimination: O(components) per
  * solve.  NEWTON_SPARSE factors K by KLU instead. */
-
-/* LU with partial pivoting of the column-major n x n a (in place); 1 if singular */
-static int lu_factor(double *a, ci n, ci *piv) {
-  for (ci k = 0; k < n; k++) {
-    ci p = k;
-    for (ci i = k + 1; i < n; i++)
-      if (fabs(a[i + k * n]) > fabs(a[p + k * n])) p = i;
-    piv[k] = p;
-    if (a[p + k * n] == 0.0) return 1;
-    if (p != k)
-      for (ci j = 0; j < n; j++) { double t = a[k + j * n]; a[k + j * n] = a[p + j * n]; a[p + j * n] = t; }
-    double inv = 1.0 / a[k + k * n];
-    for (ci i = k + 1; i < n; i++) a[i + k * n] *= inv;
-    for (ci j = k + 1; j < n; j++) {
-      double akj = a[k + j * n];
-      if (akj != 0.0)
-        for (ci i = k + 1; i < n; i++) a[i + j * n] -= a[i + k * n] * akj;
-    }
-  }
-  return 0;
-}
-
-static void lu_solve(const double *a, ci n, const ci *piv, double *b) {
-  for (ci k = 0; k < n; k++) {
-    if (piv[k] != k) { double t = b[k]; b[k] = b[piv[k]]; b[piv[k]] = t; }
-    for (ci i = k + 1; i < n; i++) b[i] -= a[i + k * n] * b[k];
-  }
-  for (ci k = n - 1; k >= 0; k--) {
-    b[k] /= a[k + k * n];
-    for (ci i = 0; i < k; i++) b[i] -= a[i + k * n] * b[k];
-  }
-}
 
 /* K in blocks: K_hh (h x h), then per component c (size n_c): K_cc (n_c x n_c), K_ch (n_c x h),
  * K_hc (h x n_c), all column-major in vals; Z_c = K_cc^-1 K_ch; S the hub's Schur complement. */
