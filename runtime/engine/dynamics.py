@@ -84,12 +84,13 @@ def _banded(J: np.ndarray, blocks: int) -> np.ndarray:
 FLOW_OPTIONS = {"max_order": 5}
 
 
-#: How shooting integrates ("lsoda" or "direct").  Measured 2026-12-15 on one 10 ms segment of the
-#: 7500 rpm orbit with its 52 tangents, rtol 1e-10: LSODA's augmented system 250 ms; CVODES in C with
-#: BDF-5 sensitivities 705 ms (41% in SUNDIALS's dense back substitutions, one per tangent per Newton
-#: iteration), with Adams and fixed-point iteration 600-670 ms, and the augmented system on Adams
-#: 540-720 ms (CVODES's per-step vector work on 2756 components).  Without tangents CVODES is the
-#: faster (Adams 12 ms, LSODA 25 ms).  BENCHMARKS.md, region II, has the whole orbit both ways.
+#: How shooting integrates ("lsoda" or "direct").  Measured 2026-12-16, the whole 7500 rpm orbit (2
+#: segments, 52 tangents, rtol 1e-10): LSODA's augmented system 3.06 s, CVODES in C with BDF-5
+#: sensitivities 1.04 s (4.3 s until the driver solved the Newton systems itself: Debian's SUNDIALS is
+#: built without optimisation); the stable orbit near the Hopf point 1.15 s against 0.50 s.  LSODA
+#: stays the default for the multipliers: its tangents are in the error test, and CVODES's, in it or
+#: not, give the trivial multiplier to 4e-7 where LSODA gives 4e-8 (the stable orbit), and classified
+#: the 0.5 deg orbit's amplitude multiplier (0.99997) as above 1 (tests/test_region2.py).
 SHOOTING_METHOD = "lsoda"
 
 

@@ -281,12 +281,31 @@ static void lu_solve(const double *a, ci n, const ci *piv, double *b) {
 
 /* Dense LU on the driver's lu_factor / lu_solve, for CVODES's Newton matrix I - gamma df/dx: the
  * SUNDIALS dense solver is built without optimisation too, and the sensitivities back-substitute
- * through it once per tangent and iteration. */
+ * through it once per tangent and iteration.  On x = [q; q_d], f = [q_d; f2] the matrix is
+ * [I, c I; D, E] (c = -gamma): then u + c v = b1 and D u + E v = b2 give (E - c D) v = b2 - D b1 and
+ * u = b1 - c v, an N x N factorisation and solve instead of 2N x 2N.  The setup checks that form,
+ * exactly, and factors the whole matrix otherwise. */
 typedef struct {
-  ci n;
-  double *lu;
+  ci n, h;      /* the size; h = n / 2 when reduced, else 0 */
+  double c;     /* reduced: the upper right block's diagonal */
+  double *lu;   /* n x n, or the h x h LU of E - c D */
+  double *D;    /* reduced: h x h */
+  double *r;    /* reduced: h */
   ci *piv;
 } dense_t;
+
+/* c when the column-major n x n a is [I, c I; D, E] (n even), else NAN */
+static double first_order_form(const double *a, ci n) {
+  if (n % 2) return NAN;
+  ci h = n / 2;
+  double c = a[0 + h * n];
+  for (ci j = 0; j < n; j++)
+    for (ci i = 0; i < h; i++) {
+      double want = j < h ? (i == j ? 1.0 : 0.0) : (i == j - h ? c : 0.0);
+      if (a[i + j * n] != want) return NAN;
+    }
+  return c;
+}
 
 static SUNLinearSolver_Type dense_type(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_DIRECT; }
 static SUNLinearSolver_ID dense_id(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_CUSTOM; }
@@ -294,23 +313,53 @@ static int dense_initialize(SUNLinearSolver S) { (void)S; return SUNLS_SUCCESS; 
 
 static int dense_setup(SUNLinearSolver S, SUNMatrix A) {
   dense_t *c = S->content;
-  if (SUNDenseMatrix_Rows(A) != c->n || SUNDenseMatrix_Columns(A) != c->n) return SUNLS_ILL_INPUT;
-  memcpy(c->lu, SUNDenseMatrix_Data(A), (size_t)(c->n * c->n) * sizeof(double));
-  return lu_factor(c->lu, c->n, c->piv) ? SUNLS_LUFACT_FAIL : SUNLS_SUCCESS;
+  ci n = c->n;
+  if (SUNDenseMatrix_Rows(A) != n || SUNDenseMatrix_Columns(A) != n) return SUNLS_ILL_INPUT;
+  const double *a = SUNDenseMatrix_Data(A);
+  double cc = first_order_form(a, n);
+  if (isnan(cc)) {
+    c->h = 0;
+    memcpy(c->lu, a, (size_t)(n * n) * sizeof(double));
+    return lu_factor(c->lu, n, c->piv) ? SUNLS_LUFACT_FAIL : SUNLS_SUCCESS;
+  }
+  ci h = c->h = n / 2;
+  c->c = cc;
+  for (ci j = 0; j < h; j++)
+    for (ci i = 0; i < h; i++) {
+      double d = a[h + i + j * n];
+      c->D[i + j * h] = d;
+      c->lu[i + j * h] = a[h + i + (h + j) * n] - cc * d; /* E - c D */
+    }
+  return lu_factor(c->lu, h, c->piv) ? SUNLS_LUFACT_FAIL : SUNLS_SUCCESS;
 }
 
 static int dense_solve(SUNLinearSolver S, SUNMatrix A, N_Vector x, N_Vector b, sunrealtype tol) {
   (void)A; (void)tol;
   dense_t *c = S->content;
-  if (x != b) memcpy(N_VGetArrayPointer(x), N_VGetArrayPointer(b), (size_t)c->n * sizeof(double));
-  lu_solve(c->lu, c->n, c->piv, N_VGetArrayPointer(x));
+  double *xv = N_VGetArrayPointer(x);
+  const double *bv = N_VGetArrayPointer(b);
+  if (!c->h) {
+    if (x != b) memcpy(xv, bv, (size_t)c->n * sizeof(double));
+    lu_solve(c->lu, c->n, c->piv, xv);
+    return SUNLS_SUCCESS;
+  }
+  ci h = c->h;
+  double *r = c->r;
+  memcpy(r, bv + h, (size_t)h * sizeof(double)); /* b2 - D b1 */
+  for (ci j = 0; j < h; j++) {
+    double bj = bv[j];
+    const double *dj = c->D + j * h;
+    for (ci i = 0; i < h; i++) r[i] -= dj[i] * bj;
+  }
+  lu_solve(c->lu, h, c->piv, r);
+  for (ci i = 0; i < h; i++) { xv[i] = bv[i] - c->c * r[i]; xv[h + i] = r[i]; } /* b read first (x may be b) */
   return SUNLS_SUCCESS;
 }
 
 static int dense_free(SUNLinearSolver S) {
   if (!S) return SUNLS_SUCCESS;
   dense_t *c = S->content;
-  if (c) { free(c->lu); free(c->piv); free(c); S->content = NULL; }
+  if (c) { free(c->lu); free(c->D); free(c->r); free(c->piv); free(c); S->content = NULL; }
   SUNLinSolFreeEmpty(S);
   return SUNLS_SUCCESS;
 }
@@ -326,7 +375,8 @@ static SUNLinearSolver dense_new(ci n, SUNContext ctx) {
   S->ops->free = dense_free;
   dense_t *c = calloc(1, sizeof *c);
   S->content = c;
-  if (!c || !(c->lu = malloc((size_t)(n * n) * sizeof(double))) || !(c->piv = malloc((size_t)n * sizeof(ci)))) {
+  if (!c || !(c->lu = malloc((size_t)(n * n) * sizeof(double))) || !(c->piv = malloc((size_t)n * sizeof(ci))) ||
+      !(c->D = malloc((size_t)(n * n / 4 + 1) * sizeof(double))) || !(c->r = malloc((size_t)(n / 2 + 1) * sizeof(double)))) {
     dense_free(S);
     return NULL;
   }
