@@ -403,3 +403,21 @@ def test_the_drivers_vector_kernels_do_what_sundialss_do(n):
     assert len(got) == 21
     bad = {k: v for k, v in got.items() if not v <= 1e-14}
     assert not bad, bad
+
+
+def test_cvodes_dense_solve_reduces_the_first_order_form_and_factors_anything_else():
+    """I - gamma df/dx on x = [q; q_d] is [I, -gamma I; D, E]: solved on N x N; perturb one entry of its
+    upper half and the whole matrix is factored instead (both against numpy, pivoting needed)."""
+    rng = np.random.default_rng(5)
+    h, gamma = 6, 0.3
+    D, E = rng.standard_normal((h, h)), rng.standard_normal((h, h))
+    E[0, 0] = 0.0  # E - cD still needs row interchanges
+    A = np.block([[np.eye(h), -gamma * np.eye(h)], [D, E]])
+    b = rng.standard_normal(2 * h)
+    x, reduced = direct.cvodes_dense_solve(A, b)
+    assert reduced and np.allclose(A @ x, b, rtol=0, atol=1e-12)
+    A[1, 0] = 1e-9
+    x, reduced = direct.cvodes_dense_solve(A, b)
+    assert not reduced and np.allclose(x, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
+    x, reduced = direct.cvodes_dense_solve(A[:-1, :-1], b[:-1])  # odd size
+    assert not reduced and np.allclose(x, np.linalg.solve(A[:-1, :-1], b[:-1]), rtol=1e-10, atol=1e-12)

@@ -110,6 +110,8 @@ def driver() -> ctypes.CDLL:
     lib.ab_idas_newton_solve.restype = ctypes.c_int
     lib.ab_idas_newton_solve.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, ctypes.c_int, ctypes.c_int,
                                          _LL, _P, _P]
+    lib.ab_dense_solve.restype = ctypes.c_int
+    lib.ab_dense_solve.argtypes = [ctypes.c_int, _P, _P, _P, ctypes.POINTER(ctypes.c_int)]
     lib.ab_check_vector_ops.restype = ctypes.c_int
     lib.ab_check_vector_ops.argtypes = [ctypes.c_int, _P, _P, _P, _P]
     lib.ab_vector_op_names.restype = ctypes.c_char_p
@@ -331,6 +333,19 @@ def idas_newton_solve(model, p, x, xd, cj: float, b, newton: str) -> np.ndarray:
     if flag:
         raise IntegrationError(f"the {newton} Newton solve failed (flag {flag})", t_reached=0.0)
     return out
+
+
+def cvodes_dense_solve(A, b) -> tuple[np.ndarray, bool]:
+    """(x, reduced): CVODES's Newton solve A x = b as the driver makes it (A (n, n)), and whether it
+    took the N x N path of the first-order form [I, c I; D, E].  For tests."""
+    lib = driver()
+    A = np.asarray(A, dtype=float)
+    a, b = np.ascontiguousarray(A.T), np.ascontiguousarray(b, dtype=float)  # column-major
+    x, reduced = np.empty(len(b)), ctypes.c_int(0)
+    flag = lib.ab_dense_solve(len(b), _ptr(a), _ptr(b), _ptr(x), ctypes.byref(reduced))
+    if flag:
+        raise IntegrationError(f"the dense solve failed (flag {flag})", t_reached=0.0)
+    return x, bool(reduced.value)
 
 
 def vector_kernels_against_sundials(x, y, w) -> dict[str, float]:

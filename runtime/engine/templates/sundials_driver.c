@@ -1272,6 +1272,31 @@ int ab_outputs(int n, int n_points, const double *xs, const double *p, void *fn,
   return flag;
 }
 
+/* The CVODES dense solve on the column-major n x n a for the right side b: x_out, and *reduced = 1
+ * when it took the first-order form's N x N path.  For tests; returns 0, or a SUNLS flag. */
+int ab_dense_solve(int n, const double *a, const double *b, double *x_out, int *reduced) {
+  SUNContext ctx = NULL;
+  if (n < 1 || SUNContext_Create(NULL, &ctx)) return -1;
+  SUNMatrix A = SUNDenseMatrix(n, n, ctx);
+  N_Vector x = new_vector(n, ctx), bv = new_vector(n, ctx);
+  SUNLinearSolver LS = dense_new(n, ctx);
+  int flag = -1;
+  if (A && x && bv && LS) {
+    memcpy(SUNDenseMatrix_Data(A), a, (size_t)n * n * sizeof(double));
+    memcpy(N_VGetArrayPointer(bv), b, (size_t)n * sizeof(double));
+    if (!(flag = SUNLinSolSetup(LS, A)) && !(flag = SUNLinSolSolve(LS, A, x, bv, 0.0))) {
+      memcpy(x_out, N_VGetArrayPointer(x), (size_t)n * sizeof(double));
+      *reduced = ((dense_t *)LS->content)->h > 0;
+    }
+  }
+  if (LS) SUNLinSolFree(LS);
+  if (A) SUNMatDestroy(A);
+  if (x) N_VDestroy(x);
+  if (bv) N_VDestroy(bv);
+  SUNContext_Free(&ctx);
+  return flag;
+}
+
 /* The driver's vector kernels against SUNDIALS's serial ones on x, y, w (n each, w > 0, y != 0):
  * diff[i] is the largest |ours - theirs| / (1 + |theirs|) of operation i, in the order of the names
  * ab_vector_op_names lists (aliased cases included); returns the number of operations, or -1. */
