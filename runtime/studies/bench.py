@@ -801,7 +801,7 @@ def render(r: dict) -> str:
         t = r["table3_integrators"]
         med = {k: v["median"] for k, v in t["wall"].items()}
         labels = {"lsoda": "LSODA, compiled f and Jacobian (today's path)", "cvodes": "CVODES via CasADi, compiled f and Jacobian",
-                  "cvodes-direct": "CVODES from C (direct.py), dense LU",
+                  "cvodes-direct": "CVODES from C (direct.py), dense LU of the N x N reduction",
                   "idas-direct": "IDAS from C (direct.py), residual form, block-arrow Newton solves",
                   "idas-direct-full": "IDAS from C, KLU on the 2N x 2N Newton matrix (before)"}
         labels = {k: v for k, v in labels.items() if k in t["counts"]}
@@ -838,7 +838,7 @@ def render(r: dict) -> str:
     if "transient" in r:
         t = r["transient"]
         labels = {"lsoda": "LSODA, compiled", "cvodes": "CVODES via CasADi, compiled", "cvodes_vm": "CVODES via CasADi, CasADi VM",
-                  "cvodes-direct": "CVODES from C (direct.py)", "idas-direct": "IDAS from C (direct.py), KLU"}
+                  "cvodes-direct": "CVODES from C (direct.py)", "idas-direct": "IDAS from C (direct.py), block-arrow"}
         labels = {k: v for k, v in labels.items() if k in t}
         out += ["## The 0.2 s blade-loss transient, whole process (15000 rpm, blade 3 lost at t = 0, with AB; `autobal simulate`)", "",
                 "| integrator | whole process (s) | in-process integration (s) | f | Jacobian | peak (N) | final (N) |",
@@ -890,7 +890,7 @@ def render(r: dict) -> str:
                 f"{g['t_end']:g} s at 15000 rpm from the balls kicked, rtol 1e-6)", "",
                 "Steps and milliseconds per step of each integrator:", ""]
         names = {"lsoda": "LSODA", "cvodes": "CVODES via CasADi (dense LU)", "idas": "IDAS via CasADi (CSparse)",
-                 "cvodes-direct": "CVODES from C (dense LU)", "idas-direct": "IDAS from C (KLU)"}
+                 "cvodes-direct": "CVODES from C (N x N dense LU)", "idas-direct": "IDAS from C (block-arrow)"}
         names = {k: v for k, v in names.items() if k in g["exponent"]}
         out += ["| blades | DOF | " + " | ".join(names.values()) + " |", "|---|---|" + "---|" * len(names)]
         for row in g["rows"]:
@@ -923,9 +923,9 @@ def render(r: dict) -> str:
                    f"**{_s(g['orbit_7500_direct'])} s** ({g['orbit_7500']['median'] / g['orbit_7500_direct']['median']:.2f}x "
                    f"against LSODA's augmented system); T = {g['orbit_7500_direct_period'] * 1e3:.3f} ms, largest multiplier "
                    f"{g['orbit_7500_direct_max_multiplier']:.1f}, trivial within {g['orbit_7500_direct_trivial']:.1e}. "
-                   "Shooting keeps LSODA (dynamics.SHOOTING_METHOD): CVODES back-substitutes each tangent separately "
-                   "in every Newton iteration and does its vector work tangent by tangent, where LSODA's block-banded "
-                   "solve takes them together (docs/integrators.md)."]
+                   "Shooting keeps LSODA by default (dynamics.SHOOTING_METHOD) for the multipliers: CVODES's trivial "
+                   "multiplier is the less accurate, and near a Hopf point it misjudged a multiplier of 0.99997 "
+                   "(docs/integrators.md)."]
                   if "orbit_7500_direct" in g else []),
                 f"- basins at 7500 rpm, {g['basin_points']} of the 24 x 24 starts (3 s settle + 1 s window each): "
                 f"serial {_s(g['basin_serial'])} s = **{g['basin_per_second_serial']:.2f} points/s**; process pool "
