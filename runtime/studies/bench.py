@@ -831,10 +831,10 @@ def render(r: dict) -> str:
                 + ", ".join(f"{k} {100 * v:.0f}%" for k, v in t["share_compiled"].items() if k != "lsoda")
                 + " (time inside the integrator calls and the outputs on the grid, median over the runs). "
                 "The phase 2 peak and the phase 3 steady load are the same from every start and integrator. The phase 2 "
-                "final load (mean of 1.9-2.0 s) is not: whether the balls have settled by 2.0 s turns on 1e-13 of x0 "
-                "(near 2 N if they have, near 50 N if not), and the phase 3 peak and the steps of both phases follow. "
-                "This is the run's own sensitivity, the same for every integrator, which is why they are compared over "
-                "the same starts.", ""]
+                "final load (mean of 1.9-2.0 s) is not: whether the balls have settled by 2.0 s (near 2 N) or not (near "
+                "50 N) turns on differences far below the tolerance (1e-13 of x0 flipped it under IDAS and LSODA), and "
+                "the phase 3 peak and the steps of both phases follow; each CVODES run here happened to stay on one "
+                "outcome, at its own level. That is why the integrators are compared over the same starts.", ""]
     if "transient" in r:
         t = r["transient"]
         labels = {"lsoda": "LSODA, compiled", "cvodes": "CVODES via CasADi, compiled", "cvodes_vm": "CVODES via CasADi, CasADi VM",

@@ -307,9 +307,24 @@ static double first_order_form(const double *a, ci n) {
   return c;
 }
 
-static SUNLinearSolver_Type dense_type(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_DIRECT; }
-static SUNLinearSolver_ID dense_id(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_CUSTOM; }
-static int dense_initialize(SUNLinearSolver S) { (void)S; return SUNLS_SUCCESS; }
+/* The driver's linear solvers: matrix-based ("direct") SUNLinearSolvers with its own setup and solve */
+typedef int (*ls_setup_t)(SUNLinearSolver, SUNMatrix);
+typedef int (*ls_solve_t)(SUNLinearSolver, SUNMatrix, N_Vector, N_Vector, sunrealtype);
+static SUNLinearSolver_Type ls_type(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_DIRECT; }
+static SUNLinearSolver_ID ls_id(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_CUSTOM; }
+static int ls_initialize(SUNLinearSolver S) { (void)S; return SUNLS_SUCCESS; }
+
+static SUNLinearSolver custom_solver(SUNContext ctx, ls_setup_t setup, ls_solve_t solve, int (*free_fn)(SUNLinearSolver)) {
+  SUNLinearSolver S = SUNLinSolNewEmpty(ctx);
+  if (!S) return NULL;
+  S->ops->gettype = ls_type;
+  S->ops->getid = ls_id;
+  S->ops->initialize = ls_initialize;
+  S->ops->setup = setup;
+  S->ops->solve = solve;
+  S->ops->free = free_fn;
+  return S;
+}
 
 static int dense_setup(SUNLinearSolver S, SUNMatrix A) {
   dense_t *c = S->content;
@@ -365,14 +380,8 @@ static int dense_free(SUNLinearSolver S) {
 }
 
 static SUNLinearSolver dense_new(ci n, SUNContext ctx) {
-  SUNLinearSolver S = SUNLinSolNewEmpty(ctx);
+  SUNLinearSolver S = custom_solver(ctx, dense_setup, dense_solve, dense_free);
   if (!S) return NULL;
-  S->ops->gettype = dense_type;
-  S->ops->getid = dense_id;
-  S->ops->initialize = dense_initialize;
-  S->ops->setup = dense_setup;
-  S->ops->solve = dense_solve;
-  S->ops->free = dense_free;
   dense_t *c = calloc(1, sizeof *c);
   S->content = c;
   if (!c || !(c->lu = malloc((size_t)(n * n) * sizeof(double))) || !(c->piv = malloc((size_t)n * sizeof(ci))) ||
@@ -975,9 +984,6 @@ typedef struct {
   N_Vector u, rhs;       /* N */
 } reduced_t;
 
-static SUNLinearSolver_Type reduced_type(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_DIRECT; }
-static SUNLinearSolver_ID reduced_id(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_CUSTOM; }
-static int reduced_initialize(SUNLinearSolver S) { (void)S; return SUNLS_SUCCESS; }
 
 static int reduced_setup(SUNLinearSolver S, SUNMatrix A) {
   (void)A;
@@ -1036,14 +1042,8 @@ static int reduced_free(SUNLinearSolver S) {
 }
 
 static SUNLinearSolver reduced_new(ab_data *d, SUNContext ctx) {
-  SUNLinearSolver S = SUNLinSolNewEmpty(ctx);
+  SUNLinearSolver S = custom_solver(ctx, reduced_setup, reduced_solve, reduced_free);
   if (!S) return NULL;
-  S->ops->gettype = reduced_type;
-  S->ops->getid = reduced_id;
-  S->ops->initialize = reduced_initialize;
-  S->ops->setup = reduced_setup;
-  S->ops->solve = reduced_solve;
-  S->ops->free = reduced_free;
   reduced_t *r = calloc(1, sizeof *r);
   S->content = r;
   if (!r) { reduced_free(S); return NULL; }
