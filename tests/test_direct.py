@@ -421,3 +421,21 @@ def test_cvodes_dense_solve_reduces_the_first_order_form_and_factors_anything_el
     assert not reduced and np.allclose(x, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
     x, reduced = direct.cvodes_dense_solve(A[:-1, :-1], b[:-1])  # odd size
     assert not reduced and np.allclose(x, np.linalg.solve(A[:-1, :-1], b[:-1]), rtol=1e-10, atol=1e-12)
+
+
+def test_direct_shooting_gives_lsodas_multipliers_next_to_the_hopf_point():
+    """The 1 degree orbit below the Hopf point: with the sensitivities out of the error test CVODES's
+    BDF-5 gave it a spurious multiplier pair of 130 (the tangents unstable in modes x does not excite);
+    shoot(method="direct") takes the multipliers from a run with them in the error test."""
+    from autobal.runtime.studies import region2 as r2
+    from autobal.runtime.studies.reproduction import paper_config
+
+    one = paper_config().replace(blades__missing=[3])
+    h = r2.hopf(one, 9000.0, 9500.0)
+    near = r2.hopf_branch_start(one, h, 1.0)  # LSODA, the default
+    rotor = r2.Rotor.of(one, near.mu)
+    o = dyn.shoot(rotor.field, near.orbit.x0, near.orbit.period, tol=r2.ORBIT_TOL, rtol=r2.ORBIT_RTOL, method="direct")
+    assert o.period == pytest.approx(near.orbit.period, rel=1e-8)
+    want, got = np.sort(np.abs(near.orbit.multipliers))[::-1][:3], np.sort(np.abs(o.multipliers))[::-1][:3]
+    assert np.max(np.abs(got - want)) < 1e-5, (got, want)
+    assert o.stable() and near.orbit.stable()

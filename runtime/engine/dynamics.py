@@ -86,11 +86,11 @@ FLOW_OPTIONS = {"max_order": 5}
 
 #: How shooting integrates ("lsoda" or "direct").  Measured 2026-12-16, the whole 7500 rpm orbit (2
 #: segments, 52 tangents, rtol 1e-10): LSODA's augmented system 3.06 s, CVODES in C with BDF-5
-#: sensitivities 1.04 s (4.3 s until the driver solved the Newton systems itself: Debian's SUNDIALS is
-#: built without optimisation); the stable orbit near the Hopf point 1.15 s against 0.50 s.  LSODA
-#: stays the default for the multipliers: its tangents are in the error test, and CVODES's, in it or
-#: not, give the trivial multiplier to 4e-7 where LSODA gives 4e-8 (the stable orbit), and classified
-#: the 0.5 deg orbit's amplitude multiplier (0.99997) as above 1 (tests/test_region2.py).
+#: sensitivities 1.04 s before the multipliers' run with the tangents in the error test, 1.65 s with
+#: it (4.3 s until the driver solved the Newton systems itself: Debian's SUNDIALS is built without
+#: optimisation).  LSODA stays the default: without that run CVODES gave the 1 and 2 degree orbits
+#: next to the Hopf point a spurious multiplier pair (130, 279; LSODA 0.99989, 0.99959), and with it
+#: its trivial multiplier is still the less accurate (4e-7 against 4e-8 on the stable orbit).
 SHOOTING_METHOD = "lsoda"
 
 
@@ -105,7 +105,8 @@ def method_for(vf: VectorField, wanted: str | None = None) -> str:
     return "direct" if direct.available() else "lsoda"
 
 
-def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None, method: str = "lsoda"):
+def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None, method: str = "lsoda",
+         tangents_in_error_test: bool = False):
     """Integrate over the grid ``t`` (t[0] is the start).
 
     Returns (x (len(t), n), V (n, k) at t[-1] or None).  ``tangents`` (n, k) are the
@@ -113,7 +114,10 @@ def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None, m
     state-transition matrix times diag(scale)).  ``method``: "lsoda" (scipy; the tangents as an
     augmented system, in the error test) or "direct" (``method_for``: CVODES in C, BDF up to
     order 5, the tangents as forward sensitivities left out of the error test, so that x is the
-    same with or without them; the same tolerances).
+    same with or without them, unless ``tangents_in_error_test``; the same tolerances).  Out of the
+    error test the tangents can be wrong, not only inexact: BDF-5 on steps chosen for x is unstable
+    for them in lightly damped modes that x does not excite (``shoot`` therefore takes the multipliers
+    from a run with them in it).
     """
     if method not in ("lsoda", "direct") or (method == "direct" and vf.compiled is None):
         raise ValueError(f"flow: method must be 'lsoda', or 'direct' on a compiled model's field, not {method!r}")
@@ -127,7 +131,8 @@ def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None, m
         model, p = vf.compiled
         try:
             xs, V, _ = direct.cvodes(model, p, x0, np.asarray(t, float)[1:], float(t[0]), rtol,
-                                     np.broadcast_to(np.asarray(atol, float), (n,)), FLOW_OPTIONS, tangents=tangents)
+                                     np.broadcast_to(np.asarray(atol, float), (n,)), FLOW_OPTIONS, tangents=tangents,
+                                     tangents_in_error_test=tangents_in_error_test)
         except IntegrationError as e:
             raise FloatingPointError(f"integration failed: {e}") from None
         return np.vstack([x0[None, :], xs]), V
@@ -316,6 +321,11 @@ def _newton(family: Callable[[float], VectorField], X, T: float, mu: float, cond
         r, ends, Ms, f = evaluate(X, T, mu, True)
         if log is not None:
             log(it, float(np.max(np.abs(r))), step, T, mu)
+    if how == "direct":
+        # Newton's steps need the tangents only roughly; the multipliers take them under the error test
+        # (out of it, orbits near the Hopf point got a spurious multiplier pair of 130; flow())
+        Ms = [flow(f, X[i], np.array([0.0, T / m]), np.diag(sc), rtol=rtol, method=how,
+                   tangents_in_error_test=True)[1] / sc[None, :] for i in range(m)]
     M = np.eye(n)
     for Mi in Ms:
         M = Mi @ M

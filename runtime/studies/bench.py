@@ -923,8 +923,9 @@ def render(r: dict) -> str:
                    f"**{_s(g['orbit_7500_direct'])} s** ({g['orbit_7500']['median'] / g['orbit_7500_direct']['median']:.2f}x "
                    f"against LSODA's augmented system); T = {g['orbit_7500_direct_period'] * 1e3:.3f} ms, largest multiplier "
                    f"{g['orbit_7500_direct_max_multiplier']:.1f}, trivial within {g['orbit_7500_direct_trivial']:.1e}. "
-                   "Shooting keeps LSODA by default (dynamics.SHOOTING_METHOD) for the multipliers: CVODES's trivial "
-                   "multiplier is the less accurate, and near a Hopf point it misjudged a multiplier of 0.99997 "
+                   "The time includes a last run with the tangents in the error test, for the multipliers: without it "
+                   "CVODES gave orbits next to the Hopf point a spurious multiplier pair of 130. Shooting keeps LSODA "
+                   "by default (dynamics.SHOOTING_METHOD): CVODES's trivial multiplier is the less accurate "
                    "(docs/integrators.md)."]
                   if "orbit_7500_direct" in g else []),
                 f"- basins at 7500 rpm, {g['basin_points']} of the 24 x 24 starts (3 s settle + 1 s window each): "
