@@ -851,7 +851,11 @@ def render(r: dict) -> str:
                 f"{k} **{vm / t[k]['wall']['median']:.1f}x**" for k in labels if k != "cvodes_vm")
                 + f"; LSODA / CVODES: {t['lsoda']['wall']['median'] / t['cvodes']['wall']['median']:.2f}x. The direct "
                 "integrators skip importing scipy.integrate (0.3 s); what remains of the whole process is Python's and "
-                "numpy's start-up, the config and the model's load and equilibrium.", ""]
+                "numpy's start-up, the config and the model's load and equilibrium."
+                + (f" 60x the CVODES-VM baseline (issue 16) would be {1e3 * vm / 60:.0f} ms whole-process, below this "
+                   f"machine's `autobal --help` ({1e3 * r['startup']['help']['median']:.0f} ms, start-up section) and "
+                   f"below the fastest integration alone ({1e3 * min(t[k]['inside']['median'] for k in labels):.0f} ms "
+                   "in-process)." if "startup" in r else ""), ""]
     if "sweep" in r:
         s = r["sweep"]
         out += [f"## Sweep throughput ({s['points']} speeds, one blade lost, with AB)", "",

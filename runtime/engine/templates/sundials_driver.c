@@ -13,7 +13,11 @@
  *   ab_idas:   F(y, y') = [q' - q_d; E(q, q_d, q_d')] = 0 with y = [q; q_d]; the Newton matrix
  *              dF/dy + cj dF/dy' = [cj I, -I; dE/dq, dE/dq_d + cj M] is assembled sparse from the
  *              compiled dE/dq, dE/dq_d and M and factored by KLU (little fill on the block-arrow),
- *              or reduced to N x N (reduced_solve) and factored by dense LU or KLU.
+ *              or reduced to N x N (reduced_solve) and solved by the Schur complement on the hub of
+ *              its block-arrow or by KLU.
+ *
+ * The serial vector kernels and the dense LU are the driver's own (Debian's SUNDIALS is built
+ * without optimisation; see "serial vector kernels" below).
  *
  * Return value: 0 on success, else the SUNDIALS flag (< 0), -1000 for a bad argument or -2000 when
  * the progress callback asked to stop; stats[0] is then the time reached and msg holds the
