@@ -803,7 +803,7 @@ def render(r: dict) -> str:
         labels = {"lsoda": "LSODA, compiled f and Jacobian (today's path)", "cvodes": "CVODES via CasADi, compiled f and Jacobian",
                   "cvodes-direct": "CVODES from C (direct.py), dense LU of the N x N reduction",
                   "idas-direct": "IDAS from C (direct.py), residual form, block-arrow Newton solves",
-                  "idas-direct-full": "IDAS from C, KLU on the 2N x 2N Newton matrix (before)"}
+                  "idas-direct-full": "IDAS from C, KLU on the 2N x 2N Newton matrix (the earlier solve; the new vector kernels)"}
         labels = {k: v for k, v in labels.items() if k in t["counts"]}
 
         def span(L, phase, i):  # min-max over the members
