@@ -1065,6 +1065,17 @@ static SUNLinearSolver reduced_new(ab_data *d, SUNContext ctx) {
   return S;
 }
 
+/* an IDAS call's data before its functions are read (ab_idas and the test entry points) */
+static void ida_data_init(ab_data *d, int nq, const double *p, int newton, int n_blocks, const long long *blocks) {
+  memset(d, 0, sizeof *d);
+  d->nq = nq;
+  d->n = 2 * (ci)nq;
+  d->p = p;
+  d->newton = newton;
+  d->n_blocks = n_blocks;
+  d->blocks = blocks;
+}
+
 /* stats: as ab_cvodes (f evaluations are residual evaluations; the last entry 0) */
 int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, void *rjac, void *rjac_work,
             void *rjac_sp, void *mass, void *mass_work, void *mass_sp, double t0, int n_grid, const double *grid,
@@ -1072,13 +1083,7 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
             double max_step, int newton, int n_blocks, const long long *blocks, double *y_out, double *stats,
             void *progress, char *msg, int msg_len) {
   ab_data d;
-  memset(&d, 0, sizeof d);
-  d.nq = nq;
-  d.n = 2 * (ci)nq;
-  d.p = p;
-  d.newton = newton;
-  d.n_blocks = n_blocks;
-  d.blocks = blocks;
+  ida_data_init(&d, nq, p, newton, n_blocks, blocks);
   d.msg = msg;
   d.msg_len = msg_len;
   if (msg_len > 0) msg[0] = '\0';
@@ -1159,10 +1164,7 @@ done:
 int ab_idas_matrix(int nq, const double *p, void *rjac, void *rjac_work, void *rjac_sp, void *mass, void *mass_work,
                    void *mass_sp, const double *y0, const double *yp0, double cj, double *dense_out) {
   ab_data d;
-  memset(&d, 0, sizeof d);
-  d.nq = nq;
-  d.n = 2 * (ci)nq;
-  d.p = p;
+  ida_data_init(&d, nq, p, NEWTON_FULL, 0, NULL);
   int flag = -1000;
   SUNContext ctx = NULL;
   SUNMatrix A = NULL;
@@ -1201,13 +1203,7 @@ int ab_idas_newton_solve(int nq, const double *p, void *rjac, void *rjac_work, v
                          void *mass_sp, const double *y0, const double *yp0, double cj, int newton, int n_blocks,
                          const long long *blocks, const double *b, double *x_out) {
   ab_data d;
-  memset(&d, 0, sizeof d);
-  d.nq = nq;
-  d.n = 2 * (ci)nq;
-  d.p = p;
-  d.newton = newton;
-  d.n_blocks = n_blocks;
-  d.blocks = blocks;
+  ida_data_init(&d, nq, p, newton, n_blocks, blocks);
   int flag = -1000;
   SUNContext ctx = NULL;
   SUNMatrix A = NULL;
