@@ -93,7 +93,8 @@ def test_idas_newton_solves_agree_with_a_dense_solve_of_the_assembled_matrix(new
 
 
 def _hand_made_model(dq, dqd, M, sizes):
-    """A model of hand-made constant blocks (what direct.idas_newton_* read of a model)."""
+    """A model of hand-made constant blocks dE/dq, dE/dq_d and M, components of ``sizes`` (what
+    direct.idas_newton_* read of a model)."""
     nq = dq.shape[0]
 
     class Model:
@@ -218,13 +219,8 @@ def test_newton_matrix_takes_the_union_of_the_damping_and_mass_patterns():
     dq = np.array([[1., 0, 0, 2], [0, 3, 0, 0], [0, 0, 0, 0], [4, 0, 0, 5]])
     dqd = np.array([[1., 0, 0, 0], [2, 0, 0, 6], [0, 0, 0, 0], [0, 3, 0, 0]])
     M = np.array([[5., 0, 0, 0], [0, 0, 0, 1], [3, 0, 0, 0], [0, 0, 0, 2]])  # column 2 empty in all three
-    R, Mf = _FakeFunction(4, [dq, dqd]), _FakeFunction(2, [M])
-
-    class Model:  # what direct.idas_newton_matrix reads of a model
-        n_dof, n_state = nq, 2 * nq
-        functions = {"residual_jacobian": R, "mass_matrix": Mf}
-
-    got = direct.idas_newton_matrix(Model, np.zeros(1), np.zeros(2 * nq), np.zeros(2 * nq), cj)
+    model = _hand_made_model(dq, dqd, M, (nq,))
+    got = direct.idas_newton_matrix(model, np.zeros(1), np.zeros(2 * nq), np.zeros(2 * nq), cj)
     want = np.block([[cj * np.eye(nq), -np.eye(nq)], [dq, dqd + cj * M]])
     assert np.array_equal(got, want)
 

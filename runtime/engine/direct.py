@@ -142,6 +142,11 @@ def _addresses(model, name: str):
     return fn.addresses
 
 
+def _components(model) -> np.ndarray:
+    """The coordinate counts of the hub and of each blade and ball (the arrow solve's blocks), int64."""
+    return np.array(model.structure.component_sizes, dtype=np.int64)
+
+
 def _options(options) -> dict:
     options = dict(options or {})
     if options.get("method") == "adams":
@@ -293,7 +298,7 @@ def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, prog
     atol = np.ascontiguousarray(rtol * state_scale(model.coordinates), dtype=float)
     grid = np.ascontiguousarray(t[1:])
     ys = np.empty((len(grid), n))
-    blocks = np.array(model.structure.component_sizes, dtype=np.int64)
+    blocks = _components(model)
     st = _run("IDAS", lambda cb, raw, msg: lib.ab_idas(
         nq, _ptr(p), *_addresses(model, "dynamic_residual"), *_addresses(model, "residual_jacobian"),
         *_addresses(model, "mass_matrix"), float(t0), len(grid), _ptr(grid), _ptr(x0), _ptr(yp0), float(rtol),
@@ -322,7 +327,7 @@ def idas_newton_solve(model, p, x, xd, cj: float, b, newton: str) -> np.ndarray:
     solver ``newton`` (a key of NEWTON_SOLVERS) as ``integrate_phase_idas`` runs it: for tests."""
     lib = driver()
     args = [np.ascontiguousarray(a, dtype=float) for a in (p, x, xd, b)]
-    blocks = np.array(model.structure.component_sizes, dtype=np.int64)
+    blocks = _components(model)
     out = np.empty(model.n_state)
     flag = lib.ab_idas_newton_solve(model.n_dof, _ptr(args[0]), *_addresses(model, "residual_jacobian"),
                                     *_addresses(model, "mass_matrix"), _ptr(args[1]), _ptr(args[2]), float(cj),

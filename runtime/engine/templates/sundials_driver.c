@@ -19,7 +19,8 @@
  * The serial vector kernels and the dense LU are the driver's own (Debian's SUNDIALS is built
  * without optimisation; see "serial vector kernels" below).
  *
- * Return value: 0 on success, else the SUNDIALS flag (< 0), -1000 for a bad argument or -2000 when
+ * Return value: 0 on success, else the SUNDIALS flag (< 0), -1000 for a bad argument, NOT_ARROW for a
+ * pattern the block-arrow solve cannot take, or -2000 when
  * the progress callback asked to stop; stats[0] is then the time reached and msg holds the
  * integrator's last error message.
  */
@@ -473,8 +474,8 @@ typedef struct {
   const double *p;
   ab_fun f, jac;      /* CVODES: rhs, rhs_jacobian */
   ci *run_ptr, *run_row, *run_len, *run_at; /* CVODES sensitivities: df/dx's columns as runs of rows */
-  double *jac_at;     /* CVODES sensitivities: the y of the Jacobian in jac (n) */
-  int n_jac_at;       /* 1 when jac holds df/dx at jac_at */
+  double *jac_at;     /* CVODES: the y whose df/dx jac holds (n), when jac_valid */
+  int jac_valid;
   ab_fun res, rjac, mass; /* IDAS: dynamic_residual, residual_jacobian, mass_matrix */
   ci *dst_q, *dst_qd, *dst_m, *dst_cj; /* IDAS: positions in the CSC Newton matrix */
   ci nnz, *colptr, *rowval;
@@ -505,13 +506,24 @@ static int cv_rhs(sunrealtype t, N_Vector y, N_Vector ydot, void *user) {
   return all_finite(N_VGetArrayPointer(ydot), d->n) ? 0 : 1; /* recoverable: CVODES retries smaller */
 }
 
+/* df/dx at y into d->jac, evaluated only for a y other than the last one (the sensitivities' staggered
+ * corrector asks at the same y in each of its iterations; cv_jac and cv_sens share the one cache) */
+static int jacobian_at(ab_data *d, const double *y) {
+  if (d->jac_valid && !memcmp(d->jac_at, y, (size_t)d->n * sizeof(double))) return 0;
+  d->jac_valid = 0;
+  d->jac.arg[0] = y;
+  d->jac.arg[1] = d->p;
+  if (fun_call(&d->jac)) return -1;
+  memcpy(d->jac_at, y, (size_t)d->n * sizeof(double));
+  d->jac_valid = 1;
+  return 0;
+}
+
 static int cv_jac(sunrealtype t, N_Vector y, N_Vector fy, SUNMatrix J, void *user, N_Vector t1, N_Vector t2,
                   N_Vector t3) {
   ab_data *d = user;
   (void)t; (void)fy; (void)t1; (void)t2; (void)t3;
-  d->jac.arg[0] = N_VGetArrayPointer(y);
-  d->jac.arg[1] = d->p;
-  if (fun_call(&d->jac)) return -1;
+  if (jacobian_at(d, N_VGetArrayPointer(y))) return -1;
   double *a = SUNDenseMatrix_Data(J);
   ci n = d->n;
   memset(a, 0, (size_t)(n * n) * sizeof(double));
@@ -530,8 +542,7 @@ static int jac_runs(ab_data *d) {
   d->run_row = malloc((nnz + 1) * sizeof(ci));
   d->run_len = malloc((nnz + 1) * sizeof(ci));
   d->run_at = malloc((nnz + 1) * sizeof(ci));
-  d->jac_at = malloc(n * sizeof(double));
-  if (!d->run_ptr || !d->run_row || !d->run_len || !d->run_at || !d->jac_at) return -1;
+  if (!d->run_ptr || !d->run_row || !d->run_len || !d->run_at) return -1;
   ci r = 0;
   for (ci j = 0; j < n; j++) {
     d->run_ptr[j] = r;
@@ -547,21 +558,12 @@ static int jac_runs(ab_data *d) {
   return 0;
 }
 
-/* S_i' = (df/dx) S_i, df/dx at y: one compiled Jacobian per new y (the staggered corrector calls
- * this at the same y in each of its iterations), products over the runs of its nonzeros. */
+/* S_i' = (df/dx) S_i, df/dx at y (jacobian_at), products over the runs of its nonzeros. */
 static int cv_sens(int ns, sunrealtype t, N_Vector y, N_Vector ydot, N_Vector *yS, N_Vector *ySdot, void *user,
                    N_Vector t1, N_Vector t2) {
   ab_data *d = user;
   (void)t; (void)ydot; (void)t1; (void)t2;
-  const double *yv = N_VGetArrayPointer(y);
-  if (d->n_jac_at == 0 || memcmp(d->jac_at, yv, (size_t)d->n * sizeof(double))) {
-    d->jac.arg[0] = yv;
-    d->jac.arg[1] = d->p;
-    d->n_jac_at = 0;
-    if (fun_call(&d->jac)) return -1;
-    memcpy(d->jac_at, yv, (size_t)d->n * sizeof(double));
-    d->n_jac_at = 1;
-  }
+  if (jacobian_at(d, N_VGetArrayPointer(y))) return -1;
   const double *v = d->jac.val[0];
   for (int i = 0; i < ns; i++) {
     const double *s = N_VGetArrayPointer(yS[i]);
@@ -602,7 +604,8 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
   SUNNonlinearSolver NLS = NULL, NLS_sens = NULL;
   void *mem = NULL;
   if (n <= 0 || n_grid < 1 || fun_init(&d.f, f, f_work, f_sp, 1) || !dense_vector(&d.f, 0, n) ||
-      fun_init(&d.jac, jac, jac_work, jac_sp, 1) || d.jac.nrow[0] != n || d.jac.ncol[0] != n) {
+      fun_init(&d.jac, jac, jac_work, jac_sp, 1) || d.jac.nrow[0] != n || d.jac.ncol[0] != n ||
+      !(d.jac_at = malloc((size_t)n * sizeof(double)))) {
     if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
     goto done;
   }
@@ -711,9 +714,6 @@ static int ida_res(sunrealtype t, N_Vector yy, N_Vector yp, N_Vector rr, void *u
   return all_finite(r + nq, nq) ? 0 : 1;
 }
 
-/* The Newton matrix's pattern: column j < N holds row j (cj) and N + dE/dq's column; column N + j
- * holds row j (-1) and N + the union of dE/dq_d's and M's columns.  dst_* give each source entry's
- * slot in the CSC values. */
 static int cmp_ci(const void *a, const void *b) {
   ci x = *(const ci *)a, y = *(const ci *)b;
   return (x > y) - (x < y);
@@ -754,6 +754,9 @@ static ci union_column(ci *rowval, ci start, const part_t *parts, int n_parts, c
   return u;
 }
 
+/* The Newton matrix's pattern: column j < N holds row j (cj) and N + dE/dq's column; column N + j
+ * holds row j (-1) and N + the union of dE/dq_d's and M's columns.  dst_* give each source entry's
+ * slot in the CSC values. */
 static int ida_pattern(ab_data *d) {
   ci nq = d->nq, n = 2 * nq;
   ab_fun *R = &d->rjac, *M = &d->mass;
@@ -979,6 +982,7 @@ static void arrow_solve(arrow_t *a, double *r) {
     z += n * h;
   }
 }
+
 /* The reduced solver as a SUNLinearSolver: IDAS calls setup after ida_jac, then solve. */
 typedef struct {
   ab_data *d;
@@ -988,16 +992,13 @@ typedef struct {
   N_Vector u, rhs;       /* N */
 } reduced_t;
 
-
 static int reduced_setup(SUNLinearSolver S, SUNMatrix A) {
   (void)A;
   reduced_t *r = S->content;
   ab_data *d = r->d;
   if (r->arrow) return arrow_setup(r->arrow, d) ? SUNLS_LUFACT_FAIL : SUNLS_SUCCESS;
   double cj = d->cj, *k = SUNSparseMatrix_Data(r->K);
-  sunindextype *cp = SUNSparseMatrix_IndexPointers(r->K), *rv = SUNSparseMatrix_IndexValues(r->K);
-  for (ci j = 0; j <= d->nq; j++) cp[j] = (sunindextype)d->kcolptr[j];
-  for (ci s = 0; s < d->knnz; s++) { rv[s] = (sunindextype)d->krowval[s]; k[s] = 0.0; }
+  memset(k, 0, (size_t)d->knnz * sizeof(double)); /* the pattern is set once, in reduced_new */
   for (ci s = 0; s < d->rjac.nnz[0]; s++) k[d->kdst_q[s]] += d->rjac.val[0][s];
   for (ci s = 0; s < d->rjac.nnz[1]; s++) k[d->kdst_qd[s]] += cj * d->rjac.val[1][s];
   for (ci s = 0; s < d->mass.nnz[0]; s++) k[d->kdst_m[s]] += cj * cj * d->mass.val[0][s];
@@ -1060,6 +1061,11 @@ static SUNLinearSolver reduced_new(ab_data *d, SUNContext ctx) {
   } else if (ok) {
     r->K = reduced_pattern(d) ? NULL : SUNSparseMatrix(d->nq, d->nq, d->knnz, CSC_MAT, ctx);
     ok = r->K && (r->klu = SUNLinSol_KLU(r->u, r->K, ctx)) != NULL;
+    if (ok) {
+      sunindextype *cp = SUNSparseMatrix_IndexPointers(r->K), *rv = SUNSparseMatrix_IndexValues(r->K);
+      for (ci j = 0; j <= d->nq; j++) cp[j] = (sunindextype)d->kcolptr[j];
+      for (ci t = 0; t < d->knnz; t++) rv[t] = (sunindextype)d->krowval[t];
+    }
   }
   if (!ok) { reduced_free(S); return NULL; }
   return S;
@@ -1097,7 +1103,8 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
   void *mem = NULL;
   if (nq <= 0 || n_grid < 1 || fun_init(&d.res, res, res_work, res_sp, 1) || !dense_vector(&d.res, 0, nq) ||
       fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) || fun_init(&d.mass, mass, mass_work, mass_sp, 1) ||
-      !blocks_square(&d) || newton < NEWTON_FULL || newton > NEWTON_SPARSE || ida_pattern(&d)) {
+      !blocks_square(&d) || newton < NEWTON_FULL || newton > NEWTON_SPARSE ||
+      (newton == NEWTON_FULL && ida_pattern(&d))) { /* the reduced solvers make their own patterns */
     if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes, functions or Newton solver)");
     goto done;
   }
@@ -1115,8 +1122,10 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
   LS = newton == NEWTON_FULL ? SUNLinSol_KLU(y, A, ctx) : reduced_new(&d, ctx);
   mem = IDACreate(ctx);
   if (!LS || !mem) {
-    if (!LS && newton == NEWTON_ARROW && msg_len > 0)
-      snprintf(msg, msg_len, "the Newton matrix is not block-arrow over the given components");
+    if (!LS && newton == NEWTON_ARROW) {
+      flag = NOT_ARROW;
+      if (msg_len > 0) snprintf(msg, msg_len, "the Newton matrix is not block-arrow over the given components");
+    }
     goto done;
   }
   if ((flag = IDASetErrHandlerFn(mem, on_error, &d)) || (flag = IDAInit(mem, ida_res, t0, y, yp)) ||
