@@ -86,7 +86,7 @@ FLOW_OPTIONS = {"max_order": 5}
 
 #: How shooting integrates ("lsoda" or "direct").  Measured 2026-12-16, the whole 7500 rpm orbit (2
 #: segments, 52 tangents, rtol 1e-10): LSODA's augmented system 3.06 s, CVODES in C with BDF-5
-#: sensitivities 1.04 s before the multipliers' run with the tangents in the error test, 1.65-1.92 s
+#: sensitivities 1.04 s before the multipliers' run with the tangents in the error test, 1.60-1.92 s
 #: with it (4.3 s until the driver solved the Newton systems itself: Debian's SUNDIALS is built without
 #: optimisation).  LSODA stays the default: without that run CVODES gave the 1 and 2 degree orbits
 #: next to the Hopf point a spurious multiplier pair (130, 279; LSODA 0.99989, 0.99959), and with it
