@@ -1,8 +1,8 @@
 """SUNDIALS called from C on the compiled model (runtime/engine/direct.py) against LSODA, the CasADi
 path and the compiled blocks; and its refusals.
 
-Without SUNDIALS's headers the module is skipped, except in CI (``CI`` set), where `.ci/run`
-installs them and a missing driver must fail.
+SUNDIALS comes from the sundials4py wheel the Makefile installs: nothing here is skipped for want of
+it (a missing driver fails).
 """
 
 from __future__ import annotations
@@ -21,9 +21,6 @@ from autobal.runtime.engine.config import defaults
 from autobal.runtime.engine.errors import IntegrationError, SettingError
 
 RPM = 15000.0
-
-pytestmark = pytest.mark.skipif(not os.environ.get("CI") and not direct.available(),
-                                reason="SUNDIALS headers and libraries not installed (Debian: libsundials-dev)")
 
 
 @pytest.fixture(scope="module")
@@ -59,12 +56,11 @@ def test_direct_cvodes_takes_the_steps_of_casadis_cvodes(transient):
     assert np.max(np.abs(a.x - b.x) / sim.state_scale(a.coordinates)) < 1e-7
 
 
-@pytest.mark.parametrize("newton", ["full", "sparse"])
-def test_idas_newton_solvers_take_the_same_run(transient, newton):
-    """The block-arrow solve (the default) against KLU on the 2N matrix and on K.  The solves differ
-    by rounding, which moves the step sequence (19774 against 19070 steps on the 2N matrix), so the
-    runs agree to what the error control allows, not bit for bit: measured 2.8e-7 of the state scale,
-    against 2e-6 between IDAS and LSODA."""
+def test_idas_newton_solvers_take_the_same_run(transient):
+    """The block-arrow solve (the default) against one dense LU of K.  The solves differ by rounding,
+    which moves the step sequence, so the runs agree to what the error control allows, not bit for
+    bit (against 2e-6 of the state scale between IDAS and LSODA)."""
+    newton = "dense"
     cfg, runs = transient
     x0, _ = sim.initial_state(cfg, RPM)
     other = sim.simulate(analysis.model_of, cfg.structure, lambda m: cfg.parameters(RPM, m.structure.present), x0,
@@ -76,16 +72,25 @@ def test_idas_newton_solvers_take_the_same_run(transient, newton):
     assert abs(a.n_steps - other.n_steps) <= 0.1 * a.n_steps
 
 
-@pytest.mark.parametrize("newton", sorted(direct.NEWTON_SOLVERS))
+def _newton_matrix(model, p, x, xd, cj: float) -> np.ndarray:
+    """IDAS's Newton matrix dF/dy + cj dF/dy' = [cj I, -I; dE/dq, dE/dq_d + cj M] (2N, 2N), dense, from
+    the compiled blocks."""
+    n = model.n_dof
+    dq, dqd = model.residual_jacobian(x[:n], x[n:], xd[n:], p)
+    M = model.mass_matrix(x[:n], p)
+    return np.block([[cj * np.eye(n), -np.eye(n)], [dq, dqd + cj * M]])
+
+
+@pytest.mark.parametrize("newton", direct.NEWTON_SOLVERS)
 @pytest.mark.parametrize("cj", [1e2, 3e4, 1e6])
 def test_idas_newton_solves_agree_with_a_dense_solve_of_the_assembled_matrix(newton, cj):
     """Each solver on its own: one Newton system J x = b at a state off the equilibrium, against
-    numpy's dense LU of the assembled J (measured: 5e-14 relative at cj = 1e6, where the reduced forms
+    numpy's dense LU of the 2N x 2N J (measured: 5e-14 relative at cj = 1e6, where the reduced forms
     lose most to v = cj u - b1)."""
     cfg = defaults().replace(blades__missing=[3])
     model, p, x = _state(cfg)
     xd = model.rhs(x, p) + 0.1 * np.random.default_rng(2).standard_normal(model.n_state)
-    J = direct.idas_newton_matrix(model, p, x, xd, cj)
+    J = _newton_matrix(model, p, x, xd, cj)
     b = np.random.default_rng(3).standard_normal(model.n_state)
     want = np.linalg.solve(J, b)
     got = direct.idas_newton_solve(model, p, x, xd, cj, b, newton)
@@ -94,7 +99,7 @@ def test_idas_newton_solves_agree_with_a_dense_solve_of_the_assembled_matrix(new
 
 def _hand_made_model(dq, dqd, M, sizes):
     """A model of hand-made constant blocks dE/dq, dE/dq_d and M, components of ``sizes`` (what
-    direct.idas_newton_* read of a model)."""
+    direct.idas_newton_solve reads of a model, and the blocks as the compiled model gives them)."""
     nq = dq.shape[0]
 
     class Model:
@@ -104,6 +109,14 @@ def _hand_made_model(dq, dqd, M, sizes):
         class structure:
             component_sizes = sizes
 
+        @staticmethod
+        def residual_jacobian(q, qd, qdd, p):
+            return dq, dqd
+
+        @staticmethod
+        def mass_matrix(q, p):
+            return M
+
     return Model
 
 
@@ -111,7 +124,7 @@ def test_arrow_solve_pivots_inside_a_component_and_refuses_a_coupling_between_tw
     """Hub 2 x 2 and components of 2 and 1, or one of 3: component blocks that need row interchanges
     (a zero first pivot; a zero second pivot after the first elimination), against a dense solve;
     then an entry coupling two components, which the arrow solve refuses (the Schur complement would
-    be wrong) while KLU solves it."""
+    be wrong) while the dense solve takes it."""
     z = np.zeros((5, 5))
     cj = 3.0
     b = np.arange(1.0, 11.0)
@@ -119,7 +132,7 @@ def test_arrow_solve_pivots_inside_a_component_and_refuses_a_coupling_between_tw
     zero_second = np.array([[4., 1, 1, 0, 0], [1, 3, 0, 1, 0], [1, 0, 1, 2, 0], [0, 1, 1, 2, 1], [0, 0, 0, 1, 3]])
     for dq, sizes in ((zero_first, (2, 2, 1)), (zero_second, (2, 3))):
         model = _hand_made_model(dq, z, z, sizes)
-        J = direct.idas_newton_matrix(model, np.zeros(1), np.zeros(10), np.zeros(10), cj)
+        J = _newton_matrix(model, np.zeros(1), np.zeros(10), np.zeros(10), cj)
         got = direct.idas_newton_solve(model, np.zeros(1), np.zeros(10), np.zeros(10), cj, b, "arrow")
         assert np.allclose(got, np.linalg.solve(J, b), rtol=1e-12, atol=1e-12), sizes
     dq = zero_first
@@ -128,8 +141,8 @@ def test_arrow_solve_pivots_inside_a_component_and_refuses_a_coupling_between_tw
     model = _hand_made_model(coupled, z, z, (2, 2, 1))
     with pytest.raises(IntegrationError, match="not block-arrow"):
         direct.idas_newton_solve(model, np.zeros(1), np.zeros(10), np.zeros(10), cj, b, "arrow")
-    J = direct.idas_newton_matrix(model, np.zeros(1), np.zeros(10), np.zeros(10), cj)
-    got = direct.idas_newton_solve(model, np.zeros(1), np.zeros(10), np.zeros(10), cj, b, "sparse")
+    J = _newton_matrix(model, np.zeros(1), np.zeros(10), np.zeros(10), cj)
+    got = direct.idas_newton_solve(model, np.zeros(1), np.zeros(10), np.zeros(10), cj, b, "dense")
     assert np.allclose(got, np.linalg.solve(J, b), rtol=1e-12, atol=1e-12)
 
 
@@ -139,9 +152,9 @@ def test_idas_refuses_an_unknown_newton_solver():
         direct.integrate_phase_idas(model, p, x, 0.0, 1e-3, 1e-4, 1e-6, options={"newton": "lapack"})
 
 
-def test_sparse_and_dense_newton_solves_agree(transient):
-    """IDAS with KLU on the residual form (sparse) against CVODES with dense LU on the explicit form
-    (measured: 7.7e-7 of the state scale, 2.5e-8 of the largest tip deflection)."""
+def test_idas_and_cvodes_agree(transient):
+    """IDAS with the block-arrow solve on the residual form against CVODES with a dense LU on the
+    explicit form (measured: 7.7e-7 of the state scale, 2.5e-8 of the largest tip deflection)."""
     _, runs = transient
     a, b = runs["idas-direct"][-1], runs["cvodes-direct"][-1]
     assert np.max(np.abs(a.x - b.x) / sim.state_scale(a.coordinates)) < 1e-5
@@ -156,19 +169,16 @@ def _state(cfg, rpm=RPM, seed=0):
     return model, p, x0 + 1e-3 * rng.standard_normal(model.n_state) * sim.state_scale(model.coordinates)
 
 
-def test_idas_newton_matrix_is_the_sparse_assembly_of_the_compiled_blocks():
+def test_the_newton_matrix_of_the_compiled_blocks_is_the_residuals_jacobian():
+    """[cj I, -I; dE/dq, dE/dq_d + cj M] from the compiled blocks (what the reduced solves eliminate)
+    against central differences of F(y, y') = [q' - q_d; E(q, q_d, q_d')] along y + e, y' + cj e."""
     cfg = defaults().replace(blades__missing=[3])
     model, p, x = _state(cfg)
     n = model.n_dof
     xd = model.rhs(x, p) + 0.1 * np.random.default_rng(1).standard_normal(2 * n)  # y' off the solution too
     cj = 1234.5
-    got = direct.idas_newton_matrix(model, p, x, xd, cj)
-    dq, dqd = model.residual_jacobian(x[:n], x[n:], xd[n:], p)
-    M = model.mass_matrix(x[:n], p)
-    want = np.block([[cj * np.eye(n), -np.eye(n)], [dq, dqd + cj * M]])
-    assert np.array_equal(got != 0, want != 0)  # the pattern: no entry dropped, none invented
-    assert np.allclose(got, want, rtol=1e-14, atol=0)
-    # and the residual it belongs to: finite differences of F(y, y') = [q' - q_d; E(q, q_d, q_d')]
+    got = _newton_matrix(model, p, x, xd, cj)
+
     def F(y, yp):
         return np.concatenate([yp[:n] - y[n:], model.dynamic_residual(y[:n], y[n:], yp[n:], p)])
     h = 1e-7 * sim.state_scale(model.coordinates)
@@ -212,17 +222,20 @@ class _FakeFunction:
         return ctypes.addressof(self.patterns[i])
 
 
-def test_newton_matrix_takes_the_union_of_the_damping_and_mass_patterns():
-    """Rows that only dE/dq_d has, rows that only M has, shared rows (summed) and an empty column:
-    the model's own dE/dq_d and M happen to share one pattern, so the test builds these by hand."""
+def test_reduced_solve_takes_the_union_of_the_three_patterns():
+    """Rows that only dE/dq_d has, rows that only M has, shared rows (summed) and a column that only
+    dE/dq fills: the model's own dE/dq_d and M happen to share one pattern, so the test builds these
+    by hand; the reduced dense solve against numpy on the 2N matrix."""
     nq, cj = 4, 7.0
-    dq = np.array([[1., 0, 0, 2], [0, 3, 0, 0], [0, 0, 0, 0], [4, 0, 0, 5]])
+    dq = np.array([[1., 0, 0, 2], [0, 3, 0, 0], [0, 0, 1, 0], [4, 0, 0, 5]])
     dqd = np.array([[1., 0, 0, 0], [2, 0, 0, 6], [0, 0, 0, 0], [0, 3, 0, 0]])
-    M = np.array([[5., 0, 0, 0], [0, 0, 0, 1], [3, 0, 0, 0], [0, 0, 0, 2]])  # column 2 empty in all three
+    M = np.array([[5., 0, 0, 0], [0, 0, 0, 1], [3, 0, 0, 0], [0, 0, 0, 2]])  # column 2 empty in M and dE/dq_d
     model = _hand_made_model(dq, dqd, M, (nq,))
-    got = direct.idas_newton_matrix(model, np.zeros(1), np.zeros(2 * nq), np.zeros(2 * nq), cj)
-    want = np.block([[cj * np.eye(nq), -np.eye(nq)], [dq, dqd + cj * M]])
-    assert np.array_equal(got, want)
+    b = np.arange(1.0, 2 * nq + 1)
+    J = _newton_matrix(model, np.zeros(1), np.zeros(2 * nq), np.zeros(2 * nq), cj)
+    for newton in direct.NEWTON_SOLVERS:
+        got = direct.idas_newton_solve(model, np.zeros(1), np.zeros(2 * nq), np.zeros(2 * nq), cj, b, newton)
+        assert np.allclose(got, np.linalg.solve(J, b), rtol=1e-12, atol=1e-12), newton
 
 
 def test_outputs_on_grid_equal_the_per_point_outputs_and_casadis(transient):
@@ -350,14 +363,38 @@ def test_a_failed_phase_raises_with_the_time_reached():
         direct.integrate_phase(model, p, x0, 0.0, 0.01, 1e-3, 1e-8, options={"order": 5})
 
 
-def test_without_sundials_the_driver_says_what_to_install(monkeypatch, tmp_path):
+def test_without_sundials4py_the_driver_says_what_to_install_once(monkeypatch, tmp_path):
     monkeypatch.setenv("AUTOBAL_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setattr(direct, "DRIVER_LIBS", ("-lsundials_cvodes_not_here",))
+    monkeypatch.setattr(direct, "SUNDIALS_DISTRIBUTION", "sundials4py-not-here")
     monkeypatch.setattr(direct, "_LOADED", {})
-    with pytest.raises(SettingError, match="libsundials-dev") as e:
+    monkeypatch.setattr(direct, "_FAILED", {})
+    with pytest.raises(SettingError, match="pip install sundials4py-not-here") as e:
         direct.driver()
     assert "\n" not in str(e.value)
     assert not direct.available()
+
+
+def test_a_failed_driver_build_is_said_once_in_words_and_not_retried(monkeypatch, tmp_path):
+    """A compile or link failure: one line naming the driver's own file, no staging path, and the
+    compiler runs once per process however often the integrators are asked for."""
+    from autobal.runtime.engine import cache
+
+    monkeypatch.setenv("AUTOBAL_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(direct, "DRIVER_LIBS", (*direct.DRIVER_LIBS, "-lsundials_not_here"))
+    monkeypatch.setattr(direct, "_LOADED", {})
+    monkeypatch.setattr(direct, "_FAILED", {})
+    calls = []
+    real = cache.ensure_library
+    monkeypatch.setattr(cache, "ensure_library", lambda *a, **k: calls.append(1) or real(*a, **k))
+    messages = set()
+    for _ in range(3):
+        with pytest.raises(SettingError) as e:
+            direct.driver()
+        messages.add(str(e.value))
+    assert len(calls) == 1 and len(messages) == 1
+    (msg,) = messages
+    assert "\n" not in msg and "sundials_not_here" in msg and "SUNDIALS driver" in msg
+    assert str(tmp_path) not in msg and "autobal_model.c" not in msg and "/" not in msg.split(":", 1)[1]
 
 
 def test_cli_direct_integrator_without_a_compiled_library_is_one_line_exit_2(tmp_path):
@@ -387,18 +424,6 @@ def test_ctrl_c_stops_a_direct_run_promptly_with_exit_130(tmp_path):
         raise AssertionError("Ctrl-C was not honoured while the phase ran in C") from None
     assert proc.returncode == 130, err
     assert out == "" and "Traceback" not in err and "Exception ignored" not in err
-
-
-@pytest.mark.parametrize("n", [1, 7, 52, 641])
-def test_the_drivers_vector_kernels_do_what_sundialss_do(n):
-    """Every kernel the driver installs against SUNDIALS's serial one (aliased cases included):
-    the same numbers to rounding (measured: identical; the sums run in the same order)."""
-    rng = np.random.default_rng(n)
-    got = direct.vector_kernels_against_sundials(rng.standard_normal(n), rng.standard_normal(n) + 4.0,
-                                                 rng.uniform(0.5, 2.0, n))
-    assert len(got) == 21
-    bad = {k: v for k, v in got.items() if not v <= 1e-14}
-    assert not bad, bad
 
 
 def test_cvodes_dense_solve_reduces_the_first_order_form_and_factors_anything_else():

@@ -33,9 +33,10 @@ def key_flags(flags, libs) -> list[str]:
 
 
 def build(source_dir: Path | None, out_dir: Path, source_key: str, cc: str = CC, flags=None,
-          c_source: bytes | None = None, library: str = LIBRARY, libs=("-lm",)) -> Path:
+          c_source: bytes | None = None, library: str = LIBRARY, libs=("-lm",), source_name: str = C_SOURCE) -> Path:
     """Compile ``source_dir``'s C (or the bytes ``c_source``, already verified by the caller)
-    into ``out_dir/<library>``, atomically, linked with ``libs``.
+    into ``out_dir/<library>``, atomically, linked with ``libs``; ``source_name`` is the C file's name
+    there (what the compiler's messages call it).
 
     The C is copied into the private staging directory and compiled from there, so the
     library is built from exactly the bytes whose hash enters its binary key.
@@ -45,7 +46,7 @@ def build(source_dir: Path | None, out_dir: Path, source_key: str, cc: str = CC,
     out_dir = Path(out_dir)
     c_bytes = fileio.read_regular(Path(source_dir) / C_SOURCE) if c_source is None else bytes(c_source)
     with fileio.staging_directory(out_dir) as tmp:
-        lib, c_copy = tmp / library, tmp / C_SOURCE
+        lib, c_copy = tmp / library, tmp / source_name
         c_copy.write_bytes(c_bytes)
         cmd = [cc, *flags, "-shared", "-o", str(lib), str(c_copy), *libs]
         proc = subprocess.run(cmd, capture_output=True, text=True)

@@ -342,7 +342,7 @@ def ensure_binary(source_dir: Path, source_key: str, slug: str, report: LoadRepo
 
 
 def ensure_library(slug: str, c_bytes: bytes, source_key: str, flags: list[str], libs=("-lm",),
-                   library: str = LIBRARY, report: LoadReport | None = None) -> tuple[Path, bool]:
+                   library: str = LIBRARY, report: LoadReport | None = None, source_name: str = C_SOURCE) -> tuple[Path, bool]:
     """(directory, reused) of a valid library compiled from ``c_bytes`` in ``<cache>/bin``, keyed by
     ``keys.binary_inputs`` (source key, hash of the C, compiler, flags and libraries, platform).
     Raises ``build.BuildError`` when the compiler rejects the C (``EnvironmentFailure`` if it crashed)."""
@@ -356,7 +356,8 @@ def ensure_library(slug: str, c_bytes: bytes, source_key: str, flags: list[str],
         return out, True
 
     try:
-        built = build(None, out, source_key, CC, flags, c_source=c_bytes, library=library, libs=libs)
+        built = build(None, out, source_key, CC, flags, c_source=c_bytes, library=library, libs=libs,
+                      source_name=source_name)
     except BuildError as e:
         if e.crashed:
             raise EnvironmentFailure(f"the C compiler {CC!r} crashed: {str(e).splitlines()[0]}") from None

@@ -2,8 +2,9 @@
 
 The driver (``templates/sundials_driver.c``, model independent) is compiled once per machine into
 the cache (``<cache>/bin/sundials-driver-<key>/``, keyed like a model library: the hash of its C,
-the compiler, flags and linked libraries), linked with the system's SUNDIALS (CVODES, IDAS, KLU;
-Debian: ``libsundials-dev``).  Python passes it the addresses of the model library's CasADi C API
+the compiler, flags and linked libraries), linked statically with SUNDIALS 7.9 (CVODES, IDAS) from
+the SUNDIALS team's PyPI wheel ``sundials4py``, whose headers and libraries are found in the installed
+distribution at run time (``sundials_paths``).  Python passes it the addresses of the model library's CasADi C API
 (``CFunction.addresses``); one call integrates a whole phase with dense output on the grid, so no
 Python, ctypes or CasADi runs between steps.
 
@@ -12,13 +13,15 @@ Python, ctypes or CasADi runs between steps.
 - ``integrate_phase_idas`` (IDAS): the residual form F(y, y') = [q' - q_d; E(q, q_d, q_d')] = 0 on
   y = x = [q; q_d]; the Newton systems with [cj I, -I; dE/dq, dE/dq_d + cj M] are reduced to the
   N x N K = dE/dq + cj dE/dq_d + cj^2 M (compiled dE/dq, dE/dq_d and M) and solved by the Schur
-  complement on the hub of K's block-arrow (options "newton"), so a step costs O(blades), not O(N^3).
+  complement on the hub of K's block-arrow (options "newton": "arrow"), so a step costs O(blades),
+  not O(N^3); "dense" factors K whole.
 - ``cvodes(..., tangents=...)``: x(t) and the state-transition matrix applied to tangent vectors,
   S' = (df/dx) S (forward sensitivities, staggered, left out of the error test), for shooting
   (``dynamics.flow(method="direct")``).
 
-State order: ``CompiledModel.coordinates``, x = [q; q_d].  Without SUNDIALS's headers and libraries
-these integrators raise ``SettingError`` with one line saying what to install; nothing else changes.
+State order: ``CompiledModel.coordinates``, x = [q; q_d].  Without sundials4py or a C compiler these
+integrators raise ``SettingError`` with one line saying what is missing (once per process: a failed
+build is not retried); nothing else changes.
 """
 
 from __future__ import annotations
@@ -26,15 +29,18 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import functools
+import importlib.metadata
+import re
 import sys
 import time
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
 from ... import files as fileio
 from ... import keys
-from ...artifacts import DRIVER_CFLAGS, DRIVER_LIBRARY, DRIVER_LIBS, DRIVER_SOURCE
+from ...artifacts import DRIVER_CFLAGS, DRIVER_LIBRARY, DRIVER_LIBS, DRIVER_SOURCE, SUNDIALS_DISTRIBUTION
 from . import cache
 from .build import BuildError
 from .errors import IntegrationError, SettingError
@@ -46,12 +52,12 @@ from .tolerances import phase_grid, state_scale
 #: "method": "adams" (CVODES only; order up to 12 unless "max_order" is given) is Adams-Moulton with
 #: fixed-point iteration, no Jacobian: on the Table 3 run it took 2x BDF-3's steps (111173 against
 #: 64632) and more time (measured 2026-12-15).
-#: "newton" (IDAS only): how the Newton systems are solved.  "full" factors the 2N x 2N matrix
-#: [cj I, -I; dE/dq, dE/dq_d + cj M] by KLU.  "arrow" and "sparse" eliminate the velocity corrections
+#: "newton" (IDAS only): how the Newton systems are solved.  Both eliminate the velocity corrections
 #: and solve with the N x N K = dE/dq + cj dE/dq_d + cj^2 M: "arrow" by the Schur complement on the
-#: hub of K's block-arrow (each blade and ball couples to the hub only), "sparse" by KLU.
+#: hub of K's block-arrow (each blade and ball couples to the hub only), "dense" by one LU of K (the
+#: same code with the whole of q as the hub; for models whose K is not block-arrow, and for tests).
 DEFAULT_OPTIONS = {"method": "bdf", "max_order": 3, "max_steps": 10_000_000, "max_step": 0.0, "newton": "arrow"}
-NEWTON_SOLVERS = {"full": 0, "arrow": 1, "sparse": 2}  # the driver's NEWTON_* codes
+NEWTON_SOLVERS = ("arrow", "dense")
 
 _D, _P = ctypes.c_double, ctypes.POINTER(ctypes.c_double)
 _LL = ctypes.POINTER(ctypes.c_longlong)
@@ -61,6 +67,7 @@ _PROGRESS = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double)
 _INTERRUPTED = -2000
 _NOT_ARROW = -1002
 _LOADED: dict[str, ctypes.CDLL] = {}  # hash of the driver's C -> this process's loaded driver
+_FAILED: dict[str, str] = {}  # hash of the driver's C -> why it cannot be had here (said once, not retried)
 
 
 @functools.lru_cache(maxsize=1)
@@ -70,55 +77,79 @@ def _driver_source() -> tuple[bytes, str]:
     return c_bytes, keys.sha256_bytes(c_bytes)
 
 
+def sundials_paths() -> tuple[Path, Path, str]:
+    """(include directory, library directory, version) of the installed ``sundials4py`` distribution,
+    read from its metadata (never a fixed path); ``SettingError`` when it is not installed whole."""
+    try:
+        dist = importlib.metadata.distribution(SUNDIALS_DISTRIBUTION)
+    except importlib.metadata.PackageNotFoundError:
+        raise SettingError(f"the direct SUNDIALS integrators need the {SUNDIALS_DISTRIBUTION} package "
+                           f"(pip install {SUNDIALS_DISTRIBUTION}; the Makefile installs it)") from None
+    include, lib = (Path(dist.locate_file(d)) for d in ("include", "lib64"))
+    if not (include / "idas" / "idas.h").is_file() or not (lib / "libsundials_idas.a").is_file():
+        raise SettingError(f"the {SUNDIALS_DISTRIBUTION} {dist.version} installed has no SUNDIALS headers or "
+                           f"static libraries under {dist.locate_file('')}; reinstall it")
+    return include, lib, dist.version
+
+
+def _compiler_said(text: str) -> str:
+    """The first error line of the compiler's output, without the staging paths."""
+    lines = text.splitlines()
+    why = next((ln for ln in lines if "error" in ln or "cannot find" in ln), lines[0] if lines else "")
+    return re.sub(r"\S*/", "", why).strip()[:200]
+
+
 def driver() -> ctypes.CDLL:
-    """The compiled driver (built on first use, then from the cache); ``SettingError`` without SUNDIALS."""
+    """The compiled driver (built on first use, then from the cache); ``SettingError`` when it cannot be
+    had here (no sundials4py, no compiler, or it does not compile), said once per process."""
     c_bytes, source_key = _driver_source()
     loaded = _LOADED.get(source_key)
     if loaded is not None:
         return loaded
-    if keys.compiler_identity(cache.CC) is None:
-        raise SettingError(f"the direct SUNDIALS integrators need a C compiler ({cache.CC!r} not found)")
-    for attempt in range(2):
-        try:
-            out, _ = cache.ensure_library("sundials-driver", c_bytes, source_key, list(DRIVER_CFLAGS), DRIVER_LIBS,
-                                          DRIVER_LIBRARY)
-        except BuildError as e:
-            why = next((ln for ln in str(e).splitlines() if "error" in ln or "cannot find" in ln), str(e).splitlines()[0])
-            raise SettingError("the direct SUNDIALS integrators need SUNDIALS's C headers and libraries (Debian: "
-                               f"apt-get install libsundials-dev); the compiler said: {why.strip()[:200]}") from None
-        try:
-            lib = ctypes.CDLL(str(cache.private_library(out, DRIVER_LIBRARY)))
-        except (OSError, cache.ArtifactCorrupt) as e:  # will not load, or changed since it was checked
-            lib, why = None, f"the SUNDIALS driver will not load ({str(e).splitlines()[0][:200]})"
-        else:
-            why = None if lib.ab_sundials_matches() else "the SUNDIALS installed is not the one the driver was built with"
-        if why is None:
-            break
-        fileio.remove_entry(out)  # built against another SUNDIALS (an upgrade keeps the names): rebuild once
-        if attempt:
-            raise SettingError(f"{why}; fix: reinstall libsundials-dev, then autobal cache clean")
+    if source_key in _FAILED:
+        raise SettingError(_FAILED[source_key])
+    try:
+        lib = _build_driver(c_bytes, source_key)
+    except SettingError as e:
+        _FAILED[source_key] = str(e)
+        raise
     lib.ab_cvodes.restype = ctypes.c_int
     lib.ab_cvodes.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _D, _P,
                               ctypes.c_int, ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, ctypes.c_int, _P, _P, _P, _P, _PROGRESS,
                               ctypes.c_char_p, ctypes.c_int]
     lib.ab_idas.restype = ctypes.c_int
     lib.ab_idas.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _P, _D,
-                            _P, ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, ctypes.c_int, _LL, _P, _P, _PROGRESS,
+                            _P, ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, _LL, _P, _P, _PROGRESS,
                             ctypes.c_char_p, ctypes.c_int]
-    lib.ab_idas_matrix.restype = ctypes.c_int
-    lib.ab_idas_matrix.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, _P]
     lib.ab_idas_newton_solve.restype = ctypes.c_int
-    lib.ab_idas_newton_solve.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, ctypes.c_int, ctypes.c_int,
-                                         _LL, _P, _P]
+    lib.ab_idas_newton_solve.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, ctypes.c_int, _LL, _P,
+                                         _P]
     lib.ab_dense_solve.restype = ctypes.c_int
     lib.ab_dense_solve.argtypes = [ctypes.c_int, _P, _P, _P, ctypes.POINTER(ctypes.c_int)]
-    lib.ab_check_vector_ops.restype = ctypes.c_int
-    lib.ab_check_vector_ops.argtypes = [ctypes.c_int, _P, _P, _P, _P]
-    lib.ab_vector_op_names.restype = ctypes.c_char_p
     lib.ab_outputs.restype = ctypes.c_int
     lib.ab_outputs.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, _V, _V, _V, ctypes.c_int, _P, ctypes.c_long]
     _LOADED[source_key] = lib
     return lib
+
+
+def _build_driver(c_bytes: bytes, source_key: str) -> ctypes.CDLL:
+    """Compile (or take from the cache) and load the driver against the installed sundials4py."""
+    if keys.compiler_identity(cache.CC) is None:
+        raise SettingError(f"the direct SUNDIALS integrators need a C compiler ({cache.CC!r} not found)")
+    include, libdir, version = sundials_paths()
+    # the distribution's paths and version enter the binary key through the flags
+    flags = [*DRIVER_CFLAGS, f"-I{include}", f'-DAB_SUNDIALS4PY_VERSION="{version}"']
+    libs = [f"-L{libdir}", *DRIVER_LIBS]
+    try:
+        out, _ = cache.ensure_library("sundials-driver", c_bytes, source_key, flags, libs, DRIVER_LIBRARY,
+                                      source_name=DRIVER_SOURCE)
+    except BuildError as e:
+        raise SettingError(f"the SUNDIALS driver did not compile against {SUNDIALS_DISTRIBUTION} {version}: "
+                           f"{_compiler_said(str(e))}") from None
+    try:
+        return ctypes.CDLL(str(cache.private_library(out, DRIVER_LIBRARY)))
+    except (OSError, cache.ArtifactCorrupt) as e:  # will not load, or changed since it was checked
+        raise SettingError(f"the SUNDIALS driver will not load: {_compiler_said(str(e))}") from None
 
 
 def available() -> bool:
@@ -142,9 +173,13 @@ def _addresses(model, name: str):
     return fn.addresses
 
 
-def _components(model) -> np.ndarray:
-    """The coordinate counts of the hub and of each blade and ball (the arrow solve's blocks), int64."""
-    return np.array(model.structure.component_sizes, dtype=np.int64)
+def _blocks(model, newton: str) -> np.ndarray:
+    """The reduced solve's blocks, int64: "arrow", the coordinate counts of the hub and of each blade
+    and ball; "dense", all of q as one hub."""
+    if newton not in NEWTON_SOLVERS:
+        raise ValueError(f"newton must be one of {list(NEWTON_SOLVERS)}, not {newton!r}")
+    sizes = model.structure.component_sizes if newton == "arrow" else (model.n_dof,)
+    return np.array(sizes, dtype=np.int64)
 
 
 def _options(options) -> dict:
@@ -158,7 +193,7 @@ def _options(options) -> dict:
     if opts["method"] not in ("bdf", "adams"):
         raise ValueError(f"method must be 'bdf' or 'adams', not {opts['method']!r}")
     if opts["newton"] not in NEWTON_SOLVERS:
-        raise ValueError(f"newton must be one of {sorted(NEWTON_SOLVERS)}, not {opts['newton']!r}")
+        raise ValueError(f"newton must be one of {list(NEWTON_SOLVERS)}, not {opts['newton']!r}")
     return opts
 
 
@@ -298,40 +333,26 @@ def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, prog
     atol = np.ascontiguousarray(rtol * state_scale(model.coordinates), dtype=float)
     grid = np.ascontiguousarray(t[1:])
     ys = np.empty((len(grid), n))
-    blocks = _components(model)
+    blocks = _blocks(model, opts["newton"])
     st = _run("IDAS", lambda cb, raw, msg: lib.ab_idas(
         nq, _ptr(p), *_addresses(model, "dynamic_residual"), *_addresses(model, "residual_jacobian"),
         *_addresses(model, "mass_matrix"), float(t0), len(grid), _ptr(grid), _ptr(x0), _ptr(yp0), float(rtol),
         _ptr(atol), int(opts["max_order"]), int(opts["max_steps"]), float(opts["max_step"]),
-        NEWTON_SOLVERS[opts["newton"]], len(blocks), blocks.ctypes.data_as(_LL), _ptr(ys), raw, cb, msg, _MSG),
+        len(blocks), blocks.ctypes.data_as(_LL), _ptr(ys), raw, cb, msg, _MSG),
         t0, t1, progress, ys)
     return t, np.vstack([x0[None, :], ys]), st.n_rhs, st.n_jac, st
 
 
-def idas_newton_matrix(model, p, x, xd, cj: float) -> np.ndarray:
-    """The sparse Newton matrix dF/dy + cj dF/dy' that ``integrate_phase_idas`` factors, assembled by
-    the driver at (y, y') = (x, xd) and returned dense (2N, 2N): for checking it against its blocks."""
-    lib = driver()
-    n = model.n_state
-    out = np.empty(n * n)
-    args = [np.ascontiguousarray(a, dtype=float) for a in (p, x, xd)]
-    flag = lib.ab_idas_matrix(model.n_dof, _ptr(args[0]), *_addresses(model, "residual_jacobian"),
-                              *_addresses(model, "mass_matrix"), _ptr(args[1]), _ptr(args[2]), float(cj), _ptr(out))
-    if flag:
-        raise IntegrationError(f"the Newton matrix could not be assembled (flag {flag})", t_reached=0.0)
-    return out.reshape(n, n).T.copy()
-
-
 def idas_newton_solve(model, p, x, xd, cj: float, b, newton: str) -> np.ndarray:
     """(2N,) the solution of the Newton system at (y, y') = (x, xd) and cj for the right side b, by the
-    solver ``newton`` (a key of NEWTON_SOLVERS) as ``integrate_phase_idas`` runs it: for tests."""
+    solver ``newton`` (one of NEWTON_SOLVERS) as ``integrate_phase_idas`` runs it: for tests."""
     lib = driver()
     args = [np.ascontiguousarray(a, dtype=float) for a in (p, x, xd, b)]
-    blocks = _components(model)
+    blocks = _blocks(model, newton)
     out = np.empty(model.n_state)
     flag = lib.ab_idas_newton_solve(model.n_dof, _ptr(args[0]), *_addresses(model, "residual_jacobian"),
                                     *_addresses(model, "mass_matrix"), _ptr(args[1]), _ptr(args[2]), float(cj),
-                                    NEWTON_SOLVERS[newton], len(blocks), blocks.ctypes.data_as(_LL), _ptr(args[3]),
+                                    len(blocks), blocks.ctypes.data_as(_LL), _ptr(args[3]),
                                     _ptr(out))
     if flag == _NOT_ARROW:
         raise IntegrationError("the Newton matrix is not block-arrow over the model's components", t_reached=0.0)
@@ -351,20 +372,6 @@ def cvodes_dense_solve(A, b) -> tuple[np.ndarray, bool]:
     if flag:
         raise IntegrationError(f"the dense solve failed (flag {flag})", t_reached=0.0)
     return x, bool(reduced.value)
-
-
-def vector_kernels_against_sundials(x, y, w) -> dict[str, float]:
-    """The driver's serial vector kernels (installed in every integrator's vectors) against SUNDIALS's
-    own on x, y, w (1-D, one length; w > 0, y without zeros): per operation, the largest
-    |ours - theirs| / (1 + |theirs|).  For tests."""
-    lib = driver()
-    args = [np.ascontiguousarray(a, dtype=float) for a in (x, y, w)]
-    names = lib.ab_vector_op_names().decode().split()
-    diff = np.full(len(names), np.nan)
-    k = lib.ab_check_vector_ops(len(args[0]), *map(_ptr, args), _ptr(diff))
-    if k != len(names):
-        raise IntegrationError(f"the vector kernel check failed ({k})", t_reached=0.0)
-    return dict(zip(names, diff.tolist()))
 
 
 def outputs_on_grid(model, p, xs) -> tuple[np.ndarray, np.ndarray]:

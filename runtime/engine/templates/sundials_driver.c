@@ -10,14 +10,16 @@
  *              or Adams-Moulton with fixed-point iteration (no Jacobian); and
  *              optionally forward sensitivities S' = (df/dx) S (the state-transition matrix), in
  *              the error test or not (not: the steps, so x, are those of the run without them).
- *   ab_idas:   F(y, y') = [q' - q_d; E(q, q_d, q_d')] = 0 with y = [q; q_d]; the Newton matrix
- *              dF/dy + cj dF/dy' = [cj I, -I; dE/dq, dE/dq_d + cj M] is assembled sparse from the
- *              compiled dE/dq, dE/dq_d and M and factored by KLU (little fill on the block-arrow),
- *              or reduced to N x N (reduced_solve) and solved by the Schur complement on the hub of
- *              its block-arrow or by KLU.
+ *   ab_idas:   F(y, y') = [q' - q_d; E(q, q_d, q_d')] = 0 with y = [q; q_d]; the Newton systems
+ *              with dF/dy + cj dF/dy' = [cj I, -I; dE/dq, dE/dq_d + cj M] are reduced to N x N
+ *              (reduced_solve) and solved by the Schur complement on the hub of K's block-arrow
+ *              (a single block: a dense LU of K).
  *
- * The serial vector kernels and the dense LU are the driver's own (Debian's SUNDIALS is built
- * without optimisation; see "serial vector kernels" below).
+ * SUNDIALS 7.9 as the SUNDIALS team's PyPI wheel sundials4py ships it (headers and static libraries,
+ * built optimised), linked statically into this library with its symbols hidden
+ * (-Wl,--exclude-libs,ALL), so that CasADi's own, older SUNDIALS in the same process cannot interpose.
+ * The vector kernels are SUNDIALS's serial ones with its fused operations enabled; the dense LU
+ * (for the first-order form's N x N reduction) and the block-arrow solve are the driver's own.
  *
  * Return value: 0 on success, else the SUNDIALS flag (< 0), -1000 for a bad argument, NOT_ARROW for a
  * pattern the block-arrow solve cannot take, or -2000 when
@@ -35,15 +37,30 @@
 #include <nvector/nvector_serial.h>
 #include <sundials/sundials_config.h>
 #include <sundials/sundials_version.h>
-#include <sunlinsol/sunlinsol_dense.h>
-#include <sunlinsol/sunlinsol_klu.h>
+#include <sundials/sundials_context.h>
+#include <sundials/sundials_logger.h>
 #include <sunmatrix/sunmatrix_dense.h>
 #include <sunmatrix/sunmatrix_sparse.h>
 #include <sunnonlinsol/sunnonlinsol_fixedpoint.h>
 
-#if SUNDIALS_VERSION_MAJOR != 6
-#error "autobal's driver needs SUNDIALS 6.x (7.x changed the error handler and context API)"
+#if SUNDIALS_VERSION_MAJOR != 7 || SUNDIALS_VERSION_MINOR != 9
+#error "autobal's driver needs SUNDIALS 7.9 (the Python hooks below are that release's internal list)"
 #endif
+
+/* The wheel's libraries were built with SUNDIALS's Python support: their destructors call these hooks
+ * (defined in the sundials4py module) on each object's `python` member.  The driver never sets that
+ * member, so every call gets NULL and there is nothing to free.  Hidden: they resolve the static
+ * libraries' references inside this library and are never exported. */
+#define AB_HOOK(name) __attribute__((visibility("hidden"))) void name(void *python) { (void)python; }
+AB_HOOK(SUNContextFunctionTable_Destroy)
+AB_HOOK(SUNDomEigEstimatorFunctionTable_Destroy)
+AB_HOOK(SUNLinearSolverFunctionTable_Destroy)
+AB_HOOK(SUNLoggerFunctionTable_Destroy)
+AB_HOOK(SUNNonlinearSolverFunctionTable_Destroy)
+AB_HOOK(SUNStepperFunctionTable_Destroy)
+AB_HOOK(cvode_user_supplied_fn_table_destroy)
+AB_HOOK(idas_user_supplied_fn_table_destroy)
+#undef AB_HOOK
 
 typedef long long ci; /* casadi_int of the generated code */
 typedef int (*cfun_t)(const double **arg, double **res, ci *iw, double *w, int mem);
@@ -55,11 +72,6 @@ typedef const ci *(*sparsity_t)(ci i);
 typedef int (*progress_t)(double t);
 #define PROGRESS_S 0.1
 #define INTERRUPTED -2000
-/* IDAS's Newton solves: the 2N x 2N matrix by KLU, or the reduced N x N matrix by its block-arrow
- * Schur complement or by KLU */
-#define NEWTON_FULL 0
-#define NEWTON_ARROW 1
-#define NEWTON_SPARSE 2
 #define NOT_ARROW -1002 /* the pattern couples two components (or the components do not cover N) */
 
 static double wall_now(void) {
@@ -77,174 +89,11 @@ static int tick(progress_t progress, double *last, double t) {
   return progress(t) ? INTERRUPTED : 0;
 }
 
-/* ---- serial vector kernels ------------------------------------------------------------------
- * Debian's SUNDIALS 6.4.1 (libsundials-dev, bookworm) is compiled without optimisation: its serial
- * N_Vector kernels, where CVODES and IDAS spend nearly all of their own time, spill every variable
- * to the stack (about 21 instructions per element, callgrind).  fast_ops installs these, compiled
- * with the driver's flags, into a vector's operations table; clones copy the table, so every vector
- * an integrator makes from y uses them.  Each does what the SUNDIALS operation of the same name
- * documents, with the aliasing it allows; a test compares each with SUNDIALS's own on random
- * vectors. */
-#define LEN(v) NV_LENGTH_S(v)
-#define DAT(v) NV_DATA_S(v)
-
-static void k_linearsum(sunrealtype a, N_Vector x, sunrealtype b, N_Vector y, N_Vector z) {
-  sunindextype n = LEN(x);
-  const double *xd = DAT(x), *yd = DAT(y);
-  double *zd = DAT(z);
-  for (sunindextype i = 0; i < n; i++) zd[i] = a * xd[i] + b * yd[i];
-}
-static void k_const(sunrealtype c, N_Vector z) {
-  sunindextype n = LEN(z);
-  double *zd = DAT(z);
-  for (sunindextype i = 0; i < n; i++) zd[i] = c;
-}
-static void k_prod(N_Vector x, N_Vector y, N_Vector z) {
-  sunindextype n = LEN(x);
-  const double *xd = DAT(x), *yd = DAT(y);
-  double *zd = DAT(z);
-  for (sunindextype i = 0; i < n; i++) zd[i] = xd[i] * yd[i];
-}
-static void k_div(N_Vector x, N_Vector y, N_Vector z) {
-  sunindextype n = LEN(x);
-  const double *xd = DAT(x), *yd = DAT(y);
-  double *zd = DAT(z);
-  for (sunindextype i = 0; i < n; i++) zd[i] = xd[i] / yd[i];
-}
-static void k_scale(sunrealtype c, N_Vector x, N_Vector z) {
-  sunindextype n = LEN(x);
-  const double *xd = DAT(x);
-  double *zd = DAT(z);
-  for (sunindextype i = 0; i < n; i++) zd[i] = c * xd[i];
-}
-static void k_abs(N_Vector x, N_Vector z) {
-  sunindextype n = LEN(x);
-  const double *xd = DAT(x);
-  double *zd = DAT(z);
-  for (sunindextype i = 0; i < n; i++) zd[i] = fabs(xd[i]);
-}
-static void k_inv(N_Vector x, N_Vector z) {
-  sunindextype n = LEN(x);
-  const double *xd = DAT(x);
-  double *zd = DAT(z);
-  for (sunindextype i = 0; i < n; i++) zd[i] = 1.0 / xd[i];
-}
-static void k_addconst(N_Vector x, sunrealtype b, N_Vector z) {
-  sunindextype n = LEN(x);
-  const double *xd = DAT(x);
-  double *zd = DAT(z);
-  for (sunindextype i = 0; i < n; i++) zd[i] = xd[i] + b;
-}
-static sunrealtype k_maxnorm(N_Vector x) {
-  sunindextype n = LEN(x);
-  const double *xd = DAT(x);
-  double m = 0.0;
-  for (sunindextype i = 0; i < n; i++) m = fabs(xd[i]) > m ? fabs(xd[i]) : m;
-  return m;
-}
-static sunrealtype k_wsqrsumlocal(N_Vector x, N_Vector w) {
-  sunindextype n = LEN(x);
-  const double *xd = DAT(x), *wd = DAT(w);
-  double s = 0.0;
-  for (sunindextype i = 0; i < n; i++) { double p = xd[i] * wd[i]; s += p * p; }
-  return s;
-}
-static sunrealtype k_wrmsnorm(N_Vector x, N_Vector w) { return sqrt(k_wsqrsumlocal(x, w) / (double)LEN(x)); }
-/* z = sum_k c[k] X[k]; z may be X[0] (and no other), as SUNDIALS documents */
-static int k_linearcombination(int nv, sunrealtype *c, N_Vector *X, N_Vector z) {
-  sunindextype n = LEN(z);
-  double *zd = DAT(z);
-  int k = 1;
-  if (X[0] == z) {
-    if (c[0] != 1.0) k_scale(c[0], z, z);
-  } else if (nv > 1) {
-    k_linearsum(c[0], X[0], c[1], X[1], z);
-    k = 2;
-  } else {
-    k_scale(c[0], X[0], z);
-  }
-  for (; k < nv; k++) {
-    const double *xd = DAT(X[k]);
-    double ck = c[k];
-    for (sunindextype i = 0; i < n; i++) zd[i] += ck * xd[i];
-  }
-  return 0;
-}
-static int k_scaleaddmulti(int nv, sunrealtype *a, N_Vector x, N_Vector *Y, N_Vector *Z) {
-  sunindextype n = LEN(x);
-  const double *xd = DAT(x);
-  for (sunindextype i = 0; i < n; i++) {
-    double xi = xd[i];
-    for (int k = 0; k < nv; k++) DAT(Z[k])[i] = a[k] * xi + DAT(Y[k])[i];
-  }
-  return 0;
-}
-static int k_linearsumvectorarray(int nv, sunrealtype a, N_Vector *X, sunrealtype b, N_Vector *Y, N_Vector *Z) {
-  for (int k = 0; k < nv; k++) k_linearsum(a, X[k], b, Y[k], Z[k]);
-  return 0;
-}
-static int k_scalevectorarray(int nv, sunrealtype *c, N_Vector *X, N_Vector *Z) {
-  for (int k = 0; k < nv; k++) k_scale(c[k], X[k], Z[k]);
-  return 0;
-}
-static int k_constvectorarray(int nv, sunrealtype c, N_Vector *Z) {
-  for (int k = 0; k < nv; k++) k_const(c, Z[k]);
-  return 0;
-}
-static int k_wrmsnormvectorarray(int nv, N_Vector *X, N_Vector *W, sunrealtype *nrm) {
-  for (int k = 0; k < nv; k++) nrm[k] = k_wrmsnorm(X[k], W[k]);
-  return 0;
-}
-static int k_scaleaddmultivectorarray(int nvec, int nsum, sunrealtype *a, N_Vector *X, N_Vector **Y, N_Vector **Z) {
-  for (int i = 0; i < nvec; i++) { /* Z[j][i] = a[j] X[i] + Y[j][i] */
-    sunindextype n = LEN(X[i]);
-    const double *xd = DAT(X[i]);
-    for (sunindextype e = 0; e < n; e++) {
-      double xe = xd[e];
-      for (int j = 0; j < nsum; j++) DAT(Z[j][i])[e] = a[j] * xe + DAT(Y[j][i])[e];
-    }
-  }
-  return 0;
-}
-static int k_linearcombinationvectorarray(int nvec, int nsum, sunrealtype *c, N_Vector **X, N_Vector *Z) {
-  for (int i = 0; i < nvec; i++) { /* Z[i] = sum_j c[j] X[j][i] */
-    sunindextype n = LEN(Z[i]);
-    double *zd = DAT(Z[i]);
-    for (sunindextype e = 0; e < n; e++) {
-      double s = 0.0;
-      for (int j = 0; j < nsum; j++) s += c[j] * DAT(X[j][i])[e];
-      zd[e] = s;
-    }
-  }
-  return 0;
-}
-
-static void fast_ops(N_Vector v) {
-  struct _generic_N_Vector_Ops *o = v->ops;
-  o->nvlinearsum = k_linearsum;
-  o->nvconst = k_const;
-  o->nvprod = k_prod;
-  o->nvdiv = k_div;
-  o->nvscale = k_scale;
-  o->nvabs = k_abs;
-  o->nvinv = k_inv;
-  o->nvaddconst = k_addconst;
-  o->nvmaxnorm = k_maxnorm;
-  o->nvwrmsnorm = k_wrmsnorm;
-  o->nvwsqrsumlocal = k_wsqrsumlocal;
-  o->nvlinearcombination = k_linearcombination;
-  o->nvscaleaddmulti = k_scaleaddmulti;
-  o->nvlinearsumvectorarray = k_linearsumvectorarray;
-  o->nvscalevectorarray = k_scalevectorarray;
-  o->nvconstvectorarray = k_constvectorarray;
-  o->nvwrmsnormvectorarray = k_wrmsnormvectorarray;
-  o->nvscaleaddmultivectorarray = k_scaleaddmultivectorarray;
-  o->nvlinearcombinationvectorarray = k_linearcombinationvectorarray;
-}
-
+/* A serial vector with SUNDIALS's fused operations (one pass over the data for a linear combination);
+ * clones inherit them, so every vector an integrator makes from y has them. */
 static N_Vector new_vector(sunindextype n, SUNContext ctx) {
   N_Vector v = N_VNew_Serial(n, ctx);
-  if (v) fast_ops(v);
+  if (v && N_VEnableFusedOps_Serial(v, SUNTRUE)) { N_VDestroy(v); return NULL; }
   return v;
 }
 
@@ -317,7 +166,7 @@ typedef int (*ls_setup_t)(SUNLinearSolver, SUNMatrix);
 typedef int (*ls_solve_t)(SUNLinearSolver, SUNMatrix, N_Vector, N_Vector, sunrealtype);
 static SUNLinearSolver_Type ls_type(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_DIRECT; }
 static SUNLinearSolver_ID ls_id(SUNLinearSolver S) { (void)S; return SUNLINEARSOLVER_CUSTOM; }
-static int ls_initialize(SUNLinearSolver S) { (void)S; return SUNLS_SUCCESS; }
+static int ls_initialize(SUNLinearSolver S) { (void)S; return SUN_SUCCESS; }
 
 static SUNLinearSolver custom_solver(SUNContext ctx, ls_setup_t setup, ls_solve_t solve, int (*free_fn)(SUNLinearSolver)) {
   SUNLinearSolver S = SUNLinSolNewEmpty(ctx);
@@ -334,13 +183,13 @@ static SUNLinearSolver custom_solver(SUNContext ctx, ls_setup_t setup, ls_solve_
 static int dense_setup(SUNLinearSolver S, SUNMatrix A) {
   dense_t *c = S->content;
   ci n = c->n;
-  if (SUNDenseMatrix_Rows(A) != n || SUNDenseMatrix_Columns(A) != n) return SUNLS_ILL_INPUT;
+  if (SUNDenseMatrix_Rows(A) != n || SUNDenseMatrix_Columns(A) != n) return SUN_ERR_ARG_INCOMPATIBLE;
   const double *a = SUNDenseMatrix_Data(A);
   double cc = first_order_form(a, n);
   if (isnan(cc)) {
     c->h = 0;
     memcpy(c->lu, a, (size_t)(n * n) * sizeof(double));
-    return lu_factor(c->lu, n, c->piv) ? SUNLS_LUFACT_FAIL : SUNLS_SUCCESS;
+    return lu_factor(c->lu, n, c->piv) ? SUNLS_LUFACT_FAIL : SUN_SUCCESS;
   }
   ci h = c->h = n / 2;
   c->c = cc;
@@ -350,7 +199,7 @@ static int dense_setup(SUNLinearSolver S, SUNMatrix A) {
       c->D[i + j * h] = d;
       c->lu[i + j * h] = a[h + i + (h + j) * n] - cc * d; /* E - c D */
     }
-  return lu_factor(c->lu, h, c->piv) ? SUNLS_LUFACT_FAIL : SUNLS_SUCCESS;
+  return lu_factor(c->lu, h, c->piv) ? SUNLS_LUFACT_FAIL : SUN_SUCCESS;
 }
 
 static int dense_solve(SUNLinearSolver S, SUNMatrix A, N_Vector x, N_Vector b, sunrealtype tol) {
@@ -361,7 +210,7 @@ static int dense_solve(SUNLinearSolver S, SUNMatrix A, N_Vector x, N_Vector b, s
   if (!c->h) {
     if (x != b) memcpy(xv, bv, (size_t)c->n * sizeof(double));
     lu_solve(c->lu, c->n, c->piv, xv);
-    return SUNLS_SUCCESS;
+    return SUN_SUCCESS;
   }
   ci h = c->h;
   double *r = c->r;
@@ -373,15 +222,15 @@ static int dense_solve(SUNLinearSolver S, SUNMatrix A, N_Vector x, N_Vector b, s
   }
   lu_solve(c->lu, h, c->piv, r);
   for (ci i = 0; i < h; i++) { xv[i] = bv[i] - c->c * r[i]; xv[h + i] = r[i]; } /* b read first (x may be b) */
-  return SUNLS_SUCCESS;
+  return SUN_SUCCESS;
 }
 
 static int dense_free(SUNLinearSolver S) {
-  if (!S) return SUNLS_SUCCESS;
+  if (!S) return SUN_SUCCESS;
   dense_t *c = S->content;
   if (c) { free(c->lu); free(c->D); free(c->r); free(c->piv); free(c); S->content = NULL; }
   SUNLinSolFreeEmpty(S);
-  return SUNLS_SUCCESS;
+  return SUN_SUCCESS;
 }
 
 static SUNLinearSolver dense_new(ci n, SUNContext ctx) {
@@ -477,21 +326,32 @@ typedef struct {
   double *jac_at;     /* CVODES: the y whose df/dx jac holds (n), when jac_valid */
   int jac_valid;
   ab_fun res, rjac, mass; /* IDAS: dynamic_residual, residual_jacobian, mass_matrix */
-  ci *dst_q, *dst_qd, *dst_m, *dst_cj; /* IDAS: positions in the CSC Newton matrix */
-  ci nnz, *colptr, *rowval;
-  int newton;         /* IDAS: NEWTON_FULL, NEWTON_ARROW or NEWTON_SPARSE */
-  int n_blocks;       /* IDAS, NEWTON_ARROW: the hub's and each component's coordinate counts, in state order */
+  int n_blocks;       /* IDAS: the hub's and each component's coordinate counts, in state order */
   const long long *blocks;
   double cj;          /* IDAS: cj of the last Jacobian (the reduced solver's matrix is at this cj) */
-  ci knnz, *kcolptr, *krowval, *kdst_q, *kdst_qd, *kdst_m; /* IDAS reduced: K's CSC pattern */
   char *msg;
   int msg_len;
 } ab_data;
 
-static void on_error(int code, const char *module, const char *function, char *text, void *user) {
+static void on_error(int line, const char *function, const char *file, const char *text, SUNErrCode code, void *user,
+                     SUNContext ctx) {
   ab_data *d = user;
-  (void)code;
-  if (d->msg && d->msg_len > 0) snprintf(d->msg, d->msg_len, "%s %s: %s", module, function, text);
+  (void)line; (void)file; (void)code; (void)ctx;
+  if (d->msg && d->msg_len > 0) snprintf(d->msg, d->msg_len, "%s: %s", function, text);
+}
+
+/* A context whose errors go to on_error (into the caller's message buffer) and whose logger writes
+ * nothing: SUNDIALS 7 logs errors and warnings to stderr by default. */
+static int context_new(SUNContext *ctx, void *user) {
+  SUNLogger logger = NULL;
+  if (SUNContext_Create(SUN_COMM_NULL, ctx)) return -1;
+  if (SUNContext_GetLogger(*ctx, &logger) || SUNLogger_SetErrorFilename(logger, "") ||
+      SUNLogger_SetWarningFilename(logger, "") || SUNContext_ClearErrHandlers(*ctx) ||
+      (user && SUNContext_PushErrHandler(*ctx, on_error, user))) {
+    SUNContext_Free(ctx);
+    return -1;
+  }
+  return 0;
 }
 
 /* ---- CVODES ------------------------------------------------------------------------------ */
@@ -609,8 +469,7 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
     if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
     goto done;
   }
-  if ((flag = SUNContext_Create(NULL, &ctx))) goto done;
-  flag = -1000;
+  if (context_new(&ctx, &d)) goto done;
   y = new_vector(n, ctx);
   tol = new_vector(n, ctx);
   if (!y || !tol) goto done;
@@ -618,7 +477,7 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
   memcpy(N_VGetArrayPointer(tol), atol, (size_t)n * sizeof(double));
   mem = CVodeCreate(adams ? CV_ADAMS : CV_BDF, ctx);
   if (!mem) goto done;
-  if ((flag = CVodeSetErrHandlerFn(mem, on_error, &d)) || (flag = CVodeInit(mem, cv_rhs, t0, y)) ||
+  if ((flag = CVodeInit(mem, cv_rhs, t0, y)) ||
       (flag = CVodeSetUserData(mem, &d)) || (flag = CVodeSVtolerances(mem, rtol, tol)) ||
       (flag = CVodeSetMaxOrd(mem, max_order)) || (flag = CVodeSetMaxNumSteps(mem, max_steps)) ||
       (max_step > 0 && (flag = CVodeSetMaxStep(mem, max_step))))
@@ -714,95 +573,6 @@ static int ida_res(sunrealtype t, N_Vector yy, N_Vector yp, N_Vector rr, void *u
   return all_finite(r + nq, nq) ? 0 : 1;
 }
 
-static int cmp_ci(const void *a, const void *b) {
-  ci x = *(const ci *)a, y = *(const ci *)b;
-  return (x > y) - (x < y);
-}
-
-static ci slot(const ci *rows, ci lo, ci hi, ci r) { /* binary search of r in rows[lo:hi] */
-  while (lo < hi) {
-    ci mid = (lo + hi) / 2;
-    if (rows[mid] < r) lo = mid + 1; else hi = mid;
-  }
-  return lo;
-}
-
-/* One source of a union pattern: column col of a CSC pattern, its rows shifted by shift; dst[s]
- * receives the union slot of each of its entries s. */
-typedef struct {
-  const ci *colind, *row;
-  ci col, shift;
-  ci *dst;
-} part_t;
-
-/* Writes the sorted union of the parts' rows (and of row diag, when diag >= 0) from rowval[start]
- * and fills the parts' dst and *dst_diag; returns the end of the column. */
-static ci union_column(ci *rowval, ci start, const part_t *parts, int n_parts, ci diag, ci *dst_diag) {
-  ci k = start;
-  if (diag >= 0) rowval[k++] = diag;
-  for (int i = 0; i < n_parts; i++)
-    for (ci s = parts[i].colind[parts[i].col]; s < parts[i].colind[parts[i].col + 1]; s++)
-      rowval[k++] = parts[i].shift + parts[i].row[s];
-  qsort(rowval + start, (size_t)(k - start), sizeof(ci), cmp_ci);
-  ci u = start; /* unique */
-  for (ci a = start; a < k; a++)
-    if (a == start || rowval[a] != rowval[u - 1]) rowval[u++] = rowval[a];
-  if (diag >= 0) *dst_diag = slot(rowval, start, u, diag);
-  for (int i = 0; i < n_parts; i++)
-    for (ci s = parts[i].colind[parts[i].col]; s < parts[i].colind[parts[i].col + 1]; s++)
-      parts[i].dst[s] = slot(rowval, start, u, parts[i].shift + parts[i].row[s]);
-  return u;
-}
-
-/* The Newton matrix's pattern: column j < N holds row j (cj) and N + dE/dq's column; column N + j
- * holds row j (-1) and N + the union of dE/dq_d's and M's columns.  dst_* give each source entry's
- * slot in the CSC values. */
-static int ida_pattern(ab_data *d) {
-  ci nq = d->nq, n = 2 * nq;
-  ab_fun *R = &d->rjac, *M = &d->mass;
-  ci cap = n + R->nnz[0] + R->nnz[1] + M->nnz[0];
-  d->colptr = calloc(n + 1, sizeof(ci));
-  d->rowval = malloc(cap * sizeof(ci));
-  d->dst_q = malloc((R->nnz[0] + 1) * sizeof(ci));
-  d->dst_qd = malloc((R->nnz[1] + 1) * sizeof(ci));
-  d->dst_m = malloc((M->nnz[0] + 1) * sizeof(ci));
-  d->dst_cj = malloc(n * sizeof(ci));
-  if (!d->colptr || !d->rowval || !d->dst_q || !d->dst_qd || !d->dst_m || !d->dst_cj) return -1;
-  ci k = 0;
-  for (ci j = 0; j < n; j++) {
-    ci jj = j < nq ? j : j - nq;
-    part_t q[1] = {{R->colind[0], R->row[0], jj, nq, d->dst_q}};
-    part_t qd[2] = {{R->colind[1], R->row[1], jj, nq, d->dst_qd}, {M->colind[0], M->row[0], jj, nq, d->dst_m}};
-    d->colptr[j] = k;
-    k = j < nq ? union_column(d->rowval, k, q, 1, jj, &d->dst_cj[j]) : union_column(d->rowval, k, qd, 2, jj, &d->dst_cj[j]);
-  }
-  d->colptr[n] = k;
-  d->nnz = k;
-  return 0;
-}
-
-/* The reduced Newton matrix K = dE/dq + cj dE/dq_d + cj^2 M (N x N): the union of the three patterns. */
-static int reduced_pattern(ab_data *d) {
-  ci nq = d->nq;
-  ab_fun *R = &d->rjac, *M = &d->mass;
-  d->kcolptr = calloc(nq + 1, sizeof(ci));
-  d->krowval = malloc((R->nnz[0] + R->nnz[1] + M->nnz[0] + 1) * sizeof(ci));
-  d->kdst_q = malloc((R->nnz[0] + 1) * sizeof(ci));
-  d->kdst_qd = malloc((R->nnz[1] + 1) * sizeof(ci));
-  d->kdst_m = malloc((M->nnz[0] + 1) * sizeof(ci));
-  if (!d->kcolptr || !d->krowval || !d->kdst_q || !d->kdst_qd || !d->kdst_m) return -1;
-  ci k = 0;
-  for (ci j = 0; j < nq; j++) {
-    part_t parts[3] = {{R->colind[0], R->row[0], j, 0, d->kdst_q}, {R->colind[1], R->row[1], j, 0, d->kdst_qd},
-                       {M->colind[0], M->row[0], j, 0, d->kdst_m}};
-    d->kcolptr[j] = k;
-    k = union_column(d->krowval, k, parts, 3, -1, NULL);
-  }
-  d->kcolptr[nq] = k;
-  d->knnz = k;
-  return 0;
-}
-
 /* dE/dq, dE/dq_d and M are N x N */
 static int blocks_square(const ab_data *d) {
   ci nq = d->nq;
@@ -811,18 +581,18 @@ static int blocks_square(const ab_data *d) {
 }
 
 static void ida_data_free(ab_data *d) {
-  free(d->colptr); free(d->rowval); free(d->dst_q); free(d->dst_qd); free(d->dst_m); free(d->dst_cj);
-  free(d->kcolptr); free(d->krowval); free(d->kdst_q); free(d->kdst_qd); free(d->kdst_m);
   fun_free(&d->res); /* a no-op when not initialised (zeroed) */
   fun_free(&d->rjac);
   fun_free(&d->mass);
 }
 
+/* IDAS's Jacobian call: the blocks dE/dq, dE/dq_d and M at (y, y'), and cj, for the reduced solver's
+ * setup, which forms its own matrix from them (J is IDAS's placeholder, left alone). */
 static int ida_jac(sunrealtype t, sunrealtype cj, N_Vector yy, N_Vector yp, N_Vector rr, SUNMatrix J, void *user,
                    N_Vector t1, N_Vector t2, N_Vector t3) {
   ab_data *d = user;
-  (void)t; (void)rr; (void)t1; (void)t2; (void)t3;
-  ci nq = d->nq, n = 2 * nq;
+  (void)t; (void)rr; (void)J; (void)t1; (void)t2; (void)t3;
+  ci nq = d->nq;
   double *y = N_VGetArrayPointer(yy), *v = N_VGetArrayPointer(yp);
   d->rjac.arg[0] = y;
   d->rjac.arg[1] = y + nq;
@@ -832,18 +602,8 @@ static int ida_jac(sunrealtype t, sunrealtype cj, N_Vector yy, N_Vector yp, N_Ve
   d->mass.arg[1] = d->p;
   if (fun_call(&d->rjac) || fun_call(&d->mass)) return -1;
   d->cj = cj;
-  if (d->newton != NEWTON_FULL) /* the reduced solver's setup forms its matrix from the blocks */
-    return all_finite(d->rjac.val[0], d->rjac.nnz[0]) && all_finite(d->rjac.val[1], d->rjac.nnz[1]) &&
-           all_finite(d->mass.val[0], d->mass.nnz[0]) ? 0 : 1;
-  sunindextype *cp = SUNSparseMatrix_IndexPointers(J), *rv = SUNSparseMatrix_IndexValues(J);
-  double *a = SUNSparseMatrix_Data(J);
-  for (ci j = 0; j <= n; j++) cp[j] = (sunindextype)d->colptr[j];
-  for (ci k = 0; k < d->nnz; k++) { rv[k] = (sunindextype)d->rowval[k]; a[k] = 0.0; }
-  for (ci j = 0; j < n; j++) a[d->dst_cj[j]] = j < nq ? cj : -1.0;
-  for (ci s = 0; s < d->rjac.nnz[0]; s++) a[d->dst_q[s]] += d->rjac.val[0][s];
-  for (ci s = 0; s < d->rjac.nnz[1]; s++) a[d->dst_qd[s]] += d->rjac.val[1][s];
-  for (ci s = 0; s < d->mass.nnz[0]; s++) a[d->dst_m[s]] += cj * d->mass.val[0][s];
-  return all_finite(a, d->nnz) ? 0 : 1;
+  return all_finite(d->rjac.val[0], d->rjac.nnz[0]) && all_finite(d->rjac.val[1], d->rjac.nnz[1]) &&
+         all_finite(d->mass.val[0], d->mass.nnz[0]) ? 0 : 1;
 }
 
 /* ---- the reduced Newton solve ----------------------------------------------------------------
@@ -851,9 +611,9 @@ static int ida_jac(sunrealtype t, sunrealtype cj, N_Vector yy, N_Vector yp, N_Ve
  * is v = cj u - b1 with K u = b2 + B b1, K = A + cj B = dE/dq + cj dE/dq_d + cj^2 M: N x N where the
  * full matrix is 2N x 2N.  cj is the one of the last setup, the factored matrix's (IDAS rescales the
  * correction for a changed cj).  K has M's block-arrow pattern: each blade and ball couples to the
- * hub and itself only, so NEWTON_ARROW factors each component's diagonal block, forms the hub's Schur
+ * hub and itself only, so the setup factors each component's diagonal block, forms the hub's Schur
  * complement S = K_hh - sum_c K_hc K_cc^-1 K_ch and solves by block elimination: O(components) per
- * solve.  NEWTON_SPARSE factors K by KLU instead. */
+ * solve.  With the whole of q as the hub (one block, no components) this is a dense LU of K. */
 
 /* K in blocks: K_hh (h x h), then per component c (size n_c): K_cc (n_c x n_c), K_ch (n_c x h),
  * K_hc (h x n_c), all column-major in vals; Z_c = K_cc^-1 K_ch; S the hub's Schur complement. */
@@ -986,66 +746,49 @@ static void arrow_solve(arrow_t *a, double *r) {
 /* The reduced solver as a SUNLinearSolver: IDAS calls setup after ida_jac, then solve. */
 typedef struct {
   ab_data *d;
-  arrow_t *arrow;        /* NEWTON_ARROW */
-  SUNMatrix K;           /* NEWTON_SPARSE: K in CSC, */
-  SUNLinearSolver klu;   /* its KLU */
-  N_Vector u, rhs;       /* N */
+  arrow_t *arrow;
+  N_Vector u;            /* N: the right side, then the solution */
 } reduced_t;
 
 static int reduced_setup(SUNLinearSolver S, SUNMatrix A) {
   (void)A;
   reduced_t *r = S->content;
-  ab_data *d = r->d;
-  if (r->arrow) return arrow_setup(r->arrow, d) ? SUNLS_LUFACT_FAIL : SUNLS_SUCCESS;
-  double cj = d->cj, *k = SUNSparseMatrix_Data(r->K);
-  memset(k, 0, (size_t)d->knnz * sizeof(double)); /* the pattern is set once, in reduced_new */
-  for (ci s = 0; s < d->rjac.nnz[0]; s++) k[d->kdst_q[s]] += d->rjac.val[0][s];
-  for (ci s = 0; s < d->rjac.nnz[1]; s++) k[d->kdst_qd[s]] += cj * d->rjac.val[1][s];
-  for (ci s = 0; s < d->mass.nnz[0]; s++) k[d->kdst_m[s]] += cj * cj * d->mass.val[0][s];
-  return SUNLinSolSetup(r->klu, r->K);
+  return arrow_setup(r->arrow, r->d) ? SUNLS_LUFACT_FAIL : SUN_SUCCESS;
 }
 
 static int reduced_solve(SUNLinearSolver S, SUNMatrix A, N_Vector x, N_Vector b, sunrealtype tol) {
-  (void)A;
+  (void)A; (void)tol;
   reduced_t *r = S->content;
   ab_data *d = r->d;
   ci nq = d->nq;
-  double cj = d->cj, *rhs = N_VGetArrayPointer(r->rhs), *u = N_VGetArrayPointer(r->u);
+  double cj = d->cj, *u = N_VGetArrayPointer(r->u);
   const double *b1 = N_VGetArrayPointer(b), *b2 = b1 + nq;
-  memcpy(rhs, b2, (size_t)nq * sizeof(double));
+  memcpy(u, b2, (size_t)nq * sizeof(double));
   for (ci j = 0; j < nq; j++) { /* + (dE/dq_d + cj M) b1 */
     double bj = b1[j];
-    for (ci s = d->rjac.colind[1][j]; s < d->rjac.colind[1][j + 1]; s++) rhs[d->rjac.row[1][s]] += d->rjac.val[1][s] * bj;
-    for (ci s = d->mass.colind[0][j]; s < d->mass.colind[0][j + 1]; s++) rhs[d->mass.row[0][s]] += cj * d->mass.val[0][s] * bj;
+    for (ci s = d->rjac.colind[1][j]; s < d->rjac.colind[1][j + 1]; s++) u[d->rjac.row[1][s]] += d->rjac.val[1][s] * bj;
+    for (ci s = d->mass.colind[0][j]; s < d->mass.colind[0][j + 1]; s++) u[d->mass.row[0][s]] += cj * d->mass.val[0][s] * bj;
   }
-  if (r->arrow) {
-    arrow_solve(r->arrow, rhs);
-    u = rhs;
-  } else {
-    int flag = SUNLinSolSolve(r->klu, r->K, r->u, r->rhs, tol);
-    if (flag) return flag;
-  }
+  arrow_solve(r->arrow, u);
   double *xv = N_VGetArrayPointer(x);
   for (ci i = 0; i < nq; i++) { xv[nq + i] = cj * u[i] - b1[i]; xv[i] = u[i]; } /* b1[i] read first (x may be b) */
-  return SUNLS_SUCCESS;
+  return SUN_SUCCESS;
 }
 
 static int reduced_free(SUNLinearSolver S) {
-  if (!S) return SUNLS_SUCCESS;
+  if (!S) return SUN_SUCCESS;
   reduced_t *r = S->content;
   if (r) {
     arrow_free(r->arrow);
-    if (r->klu) SUNLinSolFree(r->klu);
-    if (r->K) SUNMatDestroy(r->K);
     if (r->u) N_VDestroy(r->u);
-    if (r->rhs) N_VDestroy(r->rhs);
     free(r);
     S->content = NULL;
   }
   SUNLinSolFreeEmpty(S);
-  return SUNLS_SUCCESS;
+  return SUN_SUCCESS;
 }
 
+/* The reduced solver over d's blocks; NULL when K is not block-arrow over them (or out of memory). */
 static SUNLinearSolver reduced_new(ab_data *d, SUNContext ctx) {
   SUNLinearSolver S = custom_solver(ctx, reduced_setup, reduced_solve, reduced_free);
   if (!S) return NULL;
@@ -1054,30 +797,16 @@ static SUNLinearSolver reduced_new(ab_data *d, SUNContext ctx) {
   if (!r) { reduced_free(S); return NULL; }
   r->d = d;
   r->u = new_vector(d->nq, ctx);
-  r->rhs = new_vector(d->nq, ctx);
-  int ok = r->u && r->rhs;
-  if (ok && d->newton == NEWTON_ARROW) {
-    ok = (r->arrow = arrow_new(d)) != NULL;
-  } else if (ok) {
-    r->K = reduced_pattern(d) ? NULL : SUNSparseMatrix(d->nq, d->nq, d->knnz, CSC_MAT, ctx);
-    ok = r->K && (r->klu = SUNLinSol_KLU(r->u, r->K, ctx)) != NULL;
-    if (ok) {
-      sunindextype *cp = SUNSparseMatrix_IndexPointers(r->K), *rv = SUNSparseMatrix_IndexValues(r->K);
-      for (ci j = 0; j <= d->nq; j++) cp[j] = (sunindextype)d->kcolptr[j];
-      for (ci t = 0; t < d->knnz; t++) rv[t] = (sunindextype)d->krowval[t];
-    }
-  }
-  if (!ok) { reduced_free(S); return NULL; }
+  if (!r->u || !(r->arrow = arrow_new(d))) { reduced_free(S); return NULL; }
   return S;
 }
 
 /* an IDAS call's data before its functions are read (ab_idas and the test entry points) */
-static void ida_data_init(ab_data *d, int nq, const double *p, int newton, int n_blocks, const long long *blocks) {
+static void ida_data_init(ab_data *d, int nq, const double *p, int n_blocks, const long long *blocks) {
   memset(d, 0, sizeof *d);
   d->nq = nq;
   d->n = 2 * (ci)nq;
   d->p = p;
-  d->newton = newton;
   d->n_blocks = n_blocks;
   d->blocks = blocks;
 }
@@ -1086,10 +815,10 @@ static void ida_data_init(ab_data *d, int nq, const double *p, int newton, int n
 int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, void *rjac, void *rjac_work,
             void *rjac_sp, void *mass, void *mass_work, void *mass_sp, double t0, int n_grid, const double *grid,
             const double *y0, const double *yp0, double rtol, const double *atol, int max_order, long max_steps,
-            double max_step, int newton, int n_blocks, const long long *blocks, double *y_out, double *stats,
+            double max_step, int n_blocks, const long long *blocks, double *y_out, double *stats,
             void *progress, char *msg, int msg_len) {
   ab_data d;
-  ida_data_init(&d, nq, p, newton, n_blocks, blocks);
+  ida_data_init(&d, nq, p, n_blocks, blocks);
   d.msg = msg;
   d.msg_len = msg_len;
   if (msg_len > 0) msg[0] = '\0';
@@ -1103,32 +832,30 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
   void *mem = NULL;
   if (nq <= 0 || n_grid < 1 || fun_init(&d.res, res, res_work, res_sp, 1) || !dense_vector(&d.res, 0, nq) ||
       fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) || fun_init(&d.mass, mass, mass_work, mass_sp, 1) ||
-      !blocks_square(&d) || newton < NEWTON_FULL || newton > NEWTON_SPARSE ||
-      (newton == NEWTON_FULL && ida_pattern(&d))) { /* the reduced solvers make their own patterns */
-    if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes, functions or Newton solver)");
+      !blocks_square(&d)) {
+    if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
     goto done;
   }
-  if ((flag = SUNContext_Create(NULL, &ctx))) goto done;
-  flag = -1000;
+  if (context_new(&ctx, &d)) goto done;
   y = new_vector(n, ctx);
   yp = new_vector(n, ctx);
   tol = new_vector(n, ctx);
   /* the reduced solver forms its own matrix: IDAS gets a placeholder it only zeroes */
-  A = SUNSparseMatrix(n, n, newton == NEWTON_FULL ? d.nnz : 1, CSC_MAT, ctx);
+  A = SUNSparseMatrix(n, n, 1, CSC_MAT, ctx);
   if (!y || !yp || !tol || !A) goto done;
   memcpy(N_VGetArrayPointer(y), y0, (size_t)n * sizeof(double));
   memcpy(N_VGetArrayPointer(yp), yp0, (size_t)n * sizeof(double));
   memcpy(N_VGetArrayPointer(tol), atol, (size_t)n * sizeof(double));
-  LS = newton == NEWTON_FULL ? SUNLinSol_KLU(y, A, ctx) : reduced_new(&d, ctx);
+  LS = reduced_new(&d, ctx);
   mem = IDACreate(ctx);
   if (!LS || !mem) {
-    if (!LS && newton == NEWTON_ARROW) {
+    if (!LS) {
       flag = NOT_ARROW;
       if (msg_len > 0) snprintf(msg, msg_len, "the Newton matrix is not block-arrow over the given components");
     }
     goto done;
   }
-  if ((flag = IDASetErrHandlerFn(mem, on_error, &d)) || (flag = IDAInit(mem, ida_res, t0, y, yp)) ||
+  if ((flag = IDAInit(mem, ida_res, t0, y, yp)) ||
       (flag = IDASetUserData(mem, &d)) || (flag = IDASVtolerances(mem, rtol, tol)) ||
       (flag = IDASetLinearSolver(mem, LS, A)) || (flag = IDASetJacFn(mem, ida_jac)) ||
       (flag = IDASetMaxOrd(mem, max_order)) || (flag = IDASetMaxNumSteps(mem, max_steps)) ||
@@ -1168,79 +895,37 @@ done:
   return flag;
 }
 
-/* The Newton matrix ida_jac assembles at (y, y', cj), scattered densely (column-major, 2N x 2N) into
- * dense_out: for tests of the pattern and its values against the dense blocks. */
-int ab_idas_matrix(int nq, const double *p, void *rjac, void *rjac_work, void *rjac_sp, void *mass, void *mass_work,
-                   void *mass_sp, const double *y0, const double *yp0, double cj, double *dense_out) {
-  ab_data d;
-  ida_data_init(&d, nq, p, NEWTON_FULL, 0, NULL);
-  int flag = -1000;
-  SUNContext ctx = NULL;
-  SUNMatrix A = NULL;
-  N_Vector y = NULL, yp = NULL;
-  if (nq <= 0 || fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) || fun_init(&d.mass, mass, mass_work, mass_sp, 1) ||
-      !blocks_square(&d) || ida_pattern(&d) || SUNContext_Create(NULL, &ctx))
-    goto done;
-  A = SUNSparseMatrix(d.n, d.n, d.nnz, CSC_MAT, ctx);
-  y = new_vector(d.n, ctx);
-  yp = new_vector(d.n, ctx);
-  if (!A || !y || !yp) goto done;
-  memcpy(N_VGetArrayPointer(y), y0, (size_t)d.n * sizeof(double));
-  memcpy(N_VGetArrayPointer(yp), yp0, (size_t)d.n * sizeof(double));
-  if ((flag = ida_jac(0.0, cj, y, yp, NULL, A, &d, NULL, NULL, NULL))) goto done;
-  memset(dense_out, 0, (size_t)(d.n * d.n) * sizeof(double));
-  sunindextype *cp = SUNSparseMatrix_IndexPointers(A), *rv = SUNSparseMatrix_IndexValues(A);
-  double *a = SUNSparseMatrix_Data(A);
-  for (ci j = 0; j < d.n; j++)
-    for (sunindextype k = cp[j]; k < cp[j + 1]; k++) {
-      if (k > cp[j] && rv[k] <= rv[k - 1]) { flag = -1001; goto done; } /* rows strictly increasing */
-      dense_out[rv[k] + j * d.n] = a[k];
-    }
-  flag = 0;
-done:
-  if (A) SUNMatDestroy(A);
-  if (y) N_VDestroy(y);
-  if (yp) N_VDestroy(yp);
-  if (ctx) SUNContext_Free(&ctx);
-  ida_data_free(&d);
-  return flag;
-}
-
-/* One Newton solve J x = b at (y, y', cj) by the given solver (NEWTON_*), as ab_idas makes it: for
- * tests of the solvers against each other and against the assembled matrix. */
+/* One Newton solve J x = b at (y, y', cj) as ab_idas makes it, over the given blocks: for tests of the
+ * solver against a dense solve of the 2N x 2N matrix. */
 int ab_idas_newton_solve(int nq, const double *p, void *rjac, void *rjac_work, void *rjac_sp, void *mass, void *mass_work,
-                         void *mass_sp, const double *y0, const double *yp0, double cj, int newton, int n_blocks,
+                         void *mass_sp, const double *y0, const double *yp0, double cj, int n_blocks,
                          const long long *blocks, const double *b, double *x_out) {
   ab_data d;
-  ida_data_init(&d, nq, p, newton, n_blocks, blocks);
+  ida_data_init(&d, nq, p, n_blocks, blocks);
   int flag = -1000;
   SUNContext ctx = NULL;
-  SUNMatrix A = NULL;
   SUNLinearSolver LS = NULL;
   N_Vector y = NULL, yp = NULL, bv = NULL, x = NULL;
-  if (nq <= 0 || newton < NEWTON_FULL || newton > NEWTON_SPARSE || fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) ||
-      fun_init(&d.mass, mass, mass_work, mass_sp, 1) || !blocks_square(&d) || ida_pattern(&d) ||
-      SUNContext_Create(NULL, &ctx))
+  if (nq <= 0 || fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) || fun_init(&d.mass, mass, mass_work, mass_sp, 1) ||
+      !blocks_square(&d) || context_new(&ctx, NULL))
     goto done;
-  A = SUNSparseMatrix(d.n, d.n, d.nnz, CSC_MAT, ctx);
   y = new_vector(d.n, ctx);
   yp = new_vector(d.n, ctx);
   bv = new_vector(d.n, ctx);
   x = new_vector(d.n, ctx);
-  if (!A || !y || !yp || !bv || !x) goto done;
+  if (!y || !yp || !bv || !x) goto done;
   memcpy(N_VGetArrayPointer(y), y0, (size_t)d.n * sizeof(double));
   memcpy(N_VGetArrayPointer(yp), yp0, (size_t)d.n * sizeof(double));
   memcpy(N_VGetArrayPointer(bv), b, (size_t)d.n * sizeof(double));
-  LS = newton == NEWTON_FULL ? SUNLinSol_KLU(y, A, ctx) : reduced_new(&d, ctx);
-  if (!LS) { flag = newton == NEWTON_ARROW ? NOT_ARROW : -1000; goto done; }
-  if ((flag = ida_jac(0.0, cj, y, yp, NULL, A, &d, NULL, NULL, NULL)) || (flag = SUNLinSolInitialize(LS)) ||
-      (flag = SUNLinSolSetup(LS, A)) || (flag = SUNLinSolSolve(LS, A, x, bv, 0.0)))
+  LS = reduced_new(&d, ctx);
+  if (!LS) { flag = NOT_ARROW; goto done; }
+  if ((flag = ida_jac(0.0, cj, y, yp, NULL, NULL, &d, NULL, NULL, NULL)) || (flag = SUNLinSolInitialize(LS)) ||
+      (flag = SUNLinSolSetup(LS, NULL)) || (flag = SUNLinSolSolve(LS, NULL, x, bv, 0.0)))
     goto done;
   memcpy(x_out, N_VGetArrayPointer(x), (size_t)d.n * sizeof(double));
   flag = 0;
 done:
   if (LS) SUNLinSolFree(LS);
-  if (A) SUNMatDestroy(A);
   if (y) N_VDestroy(y);
   if (yp) N_VDestroy(yp);
   if (bv) N_VDestroy(bv);
@@ -1285,7 +970,7 @@ int ab_outputs(int n, int n_points, const double *xs, const double *p, void *fn,
  * when it took the first-order form's N x N path.  For tests; returns 0, or a SUNLS flag. */
 int ab_dense_solve(int n, const double *a, const double *b, double *x_out, int *reduced) {
   SUNContext ctx = NULL;
-  if (n < 1 || SUNContext_Create(NULL, &ctx)) return -1;
+  if (n < 1 || context_new(&ctx, NULL)) return -1;
   SUNMatrix A = SUNDenseMatrix(n, n, ctx);
   N_Vector x = new_vector(n, ctx), bv = new_vector(n, ctx);
   SUNLinearSolver LS = dense_new(n, ctx);
@@ -1304,96 +989,4 @@ int ab_dense_solve(int n, const double *a, const double *b, double *x_out, int *
   if (bv) N_VDestroy(bv);
   SUNContext_Free(&ctx);
   return flag;
-}
-
-/* The driver's vector kernels against SUNDIALS's serial ones on x, y, w (n each, w > 0, y != 0):
- * diff[i] is the largest |ours - theirs| / (1 + |theirs|) of operation i, in the order of the names
- * ab_vector_op_names lists (aliased cases included); returns the number of operations, or -1. */
-static const char *OP_NAMES = "linearsum linearsum_alias_z_x const prod div scale abs inv addconst maxnorm wrmsnorm "
-                              "wsqrsumlocal linearcombination linearcombination_alias_z_x0 scaleaddmulti "
-                              "linearsumvectorarray scalevectorarray constvectorarray wrmsnormvectorarray scaleaddmultivectorarray "
-                              "linearcombinationvectorarray";
-const char *ab_vector_op_names(void) { return OP_NAMES; }
-
-static double vdiff(N_Vector a, N_Vector b) {
-  double m = 0.0;
-  for (sunindextype i = 0; i < LEN(a); i++) {
-    double d = fabs(DAT(a)[i] - DAT(b)[i]) / (1.0 + fabs(DAT(b)[i]));
-    m = d > m ? d : m;
-  }
-  return m;
-}
-static double sdiff(double a, double b) { return fabs(a - b) / (1.0 + fabs(b)); }
-
-int ab_check_vector_ops(int n, const double *x0, const double *y0, const double *w0, double *diff) {
-  SUNContext ctx = NULL;
-  if (n < 1 || SUNContext_Create(NULL, &ctx)) return -1;
-  N_Vector v[9];
-  for (int i = 0; i < 9; i++) v[i] = N_VNew_Serial(n, ctx); /* the library's own ops */
-  N_Vector x = v[0], y = v[1], w = v[2], z1 = v[3], z2 = v[4], a1 = v[5], a2 = v[6], b1 = v[7], b2 = v[8];
-  int k = 0, ok = 1;
-  for (int i = 0; i < 9; i++) ok = ok && v[i];
-  if (!ok) goto done;
-  memcpy(DAT(x), x0, (size_t)n * sizeof(double));
-  memcpy(DAT(y), y0, (size_t)n * sizeof(double));
-  memcpy(DAT(w), w0, (size_t)n * sizeof(double));
-  double c[3] = {0.7, -1.3, 2.1};
-#define COPY(dst, src) memcpy(DAT(dst), DAT(src), (size_t)n * sizeof(double))
-  N_VLinearSum_Serial(0.3, x, -2.0, y, z1); k_linearsum(0.3, x, -2.0, y, z2); diff[k++] = vdiff(z2, z1);
-  COPY(z1, x); COPY(z2, x); N_VLinearSum_Serial(0.3, z1, -2.0, y, z1); k_linearsum(0.3, z2, -2.0, y, z2);
-  diff[k++] = vdiff(z2, z1);
-  N_VConst_Serial(1.5, z1); k_const(1.5, z2); diff[k++] = vdiff(z2, z1);
-  N_VProd_Serial(x, y, z1); k_prod(x, y, z2); diff[k++] = vdiff(z2, z1);
-  N_VDiv_Serial(x, y, z1); k_div(x, y, z2); diff[k++] = vdiff(z2, z1);
-  N_VScale_Serial(-0.4, x, z1); k_scale(-0.4, x, z2); diff[k++] = vdiff(z2, z1);
-  N_VAbs_Serial(x, z1); k_abs(x, z2); diff[k++] = vdiff(z2, z1);
-  N_VInv_Serial(y, z1); k_inv(y, z2); diff[k++] = vdiff(z2, z1);
-  N_VAddConst_Serial(x, 0.25, z1); k_addconst(x, 0.25, z2); diff[k++] = vdiff(z2, z1);
-  diff[k++] = sdiff(k_maxnorm(x), N_VMaxNorm_Serial(x));
-  diff[k++] = sdiff(k_wrmsnorm(x, w), N_VWrmsNorm_Serial(x, w));
-  diff[k++] = sdiff(k_wsqrsumlocal(x, w), N_VWSqrSumLocal_Serial(x, w));
-  N_Vector X1[3] = {x, y, w};
-  N_VLinearCombination_Serial(3, c, X1, z1); k_linearcombination(3, c, X1, z2); diff[k++] = vdiff(z2, z1);
-  COPY(z1, x); COPY(z2, x);
-  N_Vector XA[3] = {z1, y, w}, XB[3] = {z2, y, w};
-  N_VLinearCombination_Serial(3, c, XA, z1); k_linearcombination(3, c, XB, z2); diff[k++] = vdiff(z2, z1);
-  N_Vector Y2[2] = {y, w}, ZA[2] = {a1, a2}, ZB[2] = {b1, b2};
-  N_VScaleAddMulti_Serial(2, c, x, Y2, ZA); k_scaleaddmulti(2, c, x, Y2, ZB);
-  diff[k++] = fmax(vdiff(b1, a1), vdiff(b2, a2));
-  N_Vector X2[2] = {x, y};
-  N_VLinearSumVectorArray_Serial(2, 0.5, X2, -1.5, Y2, ZA); k_linearsumvectorarray(2, 0.5, X2, -1.5, Y2, ZB);
-  diff[k++] = fmax(vdiff(b1, a1), vdiff(b2, a2));
-  N_VScaleVectorArray_Serial(2, c, X2, ZA); k_scalevectorarray(2, c, X2, ZB);
-  diff[k++] = fmax(vdiff(b1, a1), vdiff(b2, a2));
-  N_VConstVectorArray_Serial(2, -0.75, ZA); k_constvectorarray(2, -0.75, ZB);
-  diff[k++] = fmax(vdiff(b1, a1), vdiff(b2, a2));
-  double n1[2], n2[2];
-  N_Vector W2[2] = {w, w};
-  N_VWrmsNormVectorArray_Serial(2, X2, W2, n1); k_wrmsnormvectorarray(2, X2, W2, n2);
-  diff[k++] = fmax(sdiff(n2[0], n1[0]), sdiff(n2[1], n1[1]));
-  /* Z[j][i] = a[j] X[i] + Y[j][i], 2 sums x 1 vector, Y[j][0] distinct */
-  N_Vector Xs[1] = {x}, Ya0[1] = {y}, Ya1[1] = {w}, Za0[1] = {a1}, Za1[1] = {a2}, Zb0[1] = {b1}, Zb1[1] = {b2};
-  N_Vector *Ya[2] = {Ya0, Ya1}, *Za[2] = {Za0, Za1}, *Zb[2] = {Zb0, Zb1};
-  N_VScaleAddMultiVectorArray_Serial(1, 2, c, Xs, Ya, Za); k_scaleaddmultivectorarray(1, 2, c, Xs, Ya, Zb);
-  diff[k++] = fmax(vdiff(b1, a1), vdiff(b2, a2));
-  /* Z[i] = sum_j c[j] X[j][i], 3 sums x 1 vector, X[0][0] the output (the aliasing allowed) */
-  COPY(a1, x); COPY(b1, x);
-  N_Vector La0[1] = {a1}, Lb0[1] = {b1}, L1[1] = {y}, L2[1] = {w};
-  N_Vector *La[3] = {La0, L1, L2}, *Lb[3] = {Lb0, L1, L2};
-  N_VLinearCombinationVectorArray_Serial(1, 3, c, La, La0); k_linearcombinationvectorarray(1, 3, c, Lb, Lb0);
-  diff[k++] = vdiff(b1, a1);
-#undef COPY
-done:
-  for (int i = 0; i < 9; i++)
-    if (v[i]) N_VDestroy(v[i]);
-  SUNContext_Free(&ctx);
-  return ok ? k : -1;
-}
-
-/* 1 when the SUNDIALS this driver runs against is the one its headers described at compile time
- * (the caller rebuilds the driver otherwise: a system upgrade keeps the library names). */
-int ab_sundials_matches(void) {
-  char running[64];
-  if (SUNDIALSGetVersion(running, (int)sizeof running)) return 0;
-  return strcmp(running, SUNDIALS_VERSION) == 0;
 }
