@@ -4,8 +4,9 @@ without deriving anything, whether an artifact is current.
 Two keys (issue: code generation):
 - the *source key* of the emitted sources (``.casadi``, C, header, build file): the
   emission code whole (every module and template of ``derive/`` outside ``derive/check/``,
-  and this contract's modules), the structure, the bake values, and the sympy and
-  casadi versions;
+  and this contract's modules), the structure, the bake values, and the sympy,
+  casadi and mpmath versions (no numpy or scipy result reaches the emitted code: its
+  constants are computed in mpmath and rounded once, ``derive/modes.py``);
 - the *binary key* of a compiled library: the source key plus the compiler, its
   version, the flags and the platform.  A committed source never changes because of a
   different gcc.
@@ -80,6 +81,7 @@ def source_inputs(structure_key: dict, bake: dict | None = None) -> dict:
         "bake": None if bake is None else {k: float(v) for k, v in sorted(bake.items())},
         "sympy": _version("sympy"),
         "casadi": _version("casadi"),
+        "mpmath": _version("mpmath"),  # the mode shapes' constants (derive/modes.py)
     }
 
 

@@ -460,3 +460,46 @@ def test_direct_shooting_gives_lsodas_multipliers_next_to_the_hopf_point():
     want, got = np.sort(np.abs(near.orbit.multipliers))[::-1][:3], np.sort(np.abs(o.multipliers))[::-1][:3]
     assert np.max(np.abs(got - want)) < 1e-5, (got, want)
     assert o.stable() and near.orbit.stable()
+
+
+def _table_profile():
+    from autobal.runtime.engine import speed
+
+    return speed.Table([0.0, 0.004, 0.01, 0.02], [15000.0, 15400.0, 14800.0, 14000.0], "test")
+
+
+@pytest.mark.parametrize("integrator", ["cvodes-direct", "idas-direct"])
+@pytest.mark.parametrize("which", ["ramp", "coast", "table"])
+def test_a_speed_profile_evaluated_in_c_gives_lsodas_run(integrator, which):
+    """Omega(t) and its rate written into p inside the driver (the law of ``Profile.law``), the
+    integrators stopped exactly at the breaks (the ramp's end at 0.012 s, on a grid point of neither
+    grid), against LSODA with the profile evaluated in Python, at rtol 1e-10; blade 3 lost at 0.005 s."""
+    from autobal.runtime.engine import speed
+
+    prof = {"ramp": speed.Ramp(15000.0, 13800.0, 1e5), "coast": speed.Coast(15000.0, 0.05),
+            "table": _table_profile()}[which]
+    cfg = defaults()
+    x0, _ = sim.initial_state(cfg, prof.start_rpm)
+    runs = [sim.run(cfg, prof.start_rpm, x0, 0.02, [sim.Event(0.005, 3)], rtol=1e-10, integrator=integ, profile=prof)
+            for integ in ("lsoda", integrator)]
+    a, b = runs[0][-1], runs[1][-1]
+    assert np.array_equal(a.t, b.t) and np.array_equal(a.rpm, b.rpm)
+    assert abs(a.rpm[-1] - a.rpm[0]) > 300.0  # the speed really moved
+    err = np.max(np.abs(a.x - b.x) / sim.state_scale(a.coordinates))
+    assert err < 3e-5, err  # the constant-speed bound of test_direct_integrators_agree_with_lsoda...
+    assert np.max(np.abs(a.bearing_load - b.bearing_load)) < 1e-6 * a.bearing_load.max()
+
+
+def test_the_speed_law_in_c_is_the_profiles():
+    """The driver's Omega(t), Omega'(t) of ``Profile.law`` against the profiles' own omega and
+    omega_dot over the run (t >= 0, the breaks included): ramps up, down and flat, the coast-down and
+    a PCHIP table."""
+    from autobal.runtime.engine import speed
+
+    for prof in (speed.Ramp(3000.0, 6000.0, 250.0), speed.Ramp(6000.0, 3000.0, 500.0), speed.Ramp(4000.0, 4000.0, 1.0),
+                 speed.Coast(15000.0, 2.0), _table_profile()):
+        t = np.r_[np.linspace(0.0, 15.0, 301), 0.004, 0.01, 0.02, 12.0, 6.0]
+        w, wd = direct.speed_at(prof, t)
+        for k, tk in enumerate(t):
+            assert w[k] == pytest.approx(prof.omega(float(tk)), rel=1e-12, abs=1e-9), (prof, tk)
+            assert wd[k] == pytest.approx(prof.omega_dot(float(tk)), rel=1e-9, abs=1e-9), (prof, tk)

@@ -883,8 +883,6 @@ def test_cli_simulate_integration_failure_exits_3(monkeypatch, capsys, tmp_path)
 def test_cli_simulate_direct_integration_failure_exits_3(integrator, monkeypatch, capsys, tmp_path):
     from autobal.runtime.engine import direct
 
-    if not direct.available() and not os.environ.get("CI"):
-        pytest.skip("SUNDIALS headers and libraries not installed")
     monkeypatch.setitem(direct.DEFAULT_OPTIONS, "max_steps", 3)  # out of steps inside C
     rc, out, err = _cli(capsys, ["simulate", "--rpm", "15000", "--t-end", "0.01", "--events", "0:3", "--out",
                                  str(tmp_path / "o"), "--json", "--integrator", integrator])

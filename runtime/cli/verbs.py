@@ -217,11 +217,13 @@ def cmd_simulate(args) -> int:
     out_dir = writable_dir(Path(args.out)) if args.out else None
     if args.format not in TIMESERIES_FORMATS:
         raise UserError(f"--format must be one of {', '.join(TIMESERIES_FORMATS)}, got {args.format!r}")
-    if args.integrator not in sim.INTEGRATORS:
+    if args.integrator is not None and args.integrator not in sim.INTEGRATORS:
         raise UserError(f"--integrator must be one of {', '.join(sim.INTEGRATORS)}, got {args.integrator!r}")
-    if (profile is not None or motor is not None) and args.integrator != "lsoda":
-        raise UserError(f"--speed-profile and --drive run on --integrator lsoda only, not {args.integrator}")
-    if args.integrator.endswith("-direct"):
+    try:
+        integrator = sim.resolve_integrator(args.integrator, profile, driven=motor is not None)
+    except ValueError as e:
+        raise UserError(f"--integrator: {e}") from None
+    if integrator.endswith("-direct"):
         from ..engine import direct
 
         direct.driver()  # before any output: SettingError (exit 2) when SUNDIALS or a compiler is missing
@@ -236,7 +238,7 @@ def cmd_simulate(args) -> int:
             x0, start = sim.initial_state(cfg, rpm, balls)
     except analysis.EquilibriumFailure as e:
         raise NumericalFailure(str(e), {"phases": [], "converged": False}) from None
-    if args.integrator == "lsoda":  # --speed-profile and --drive included (they run on LSODA only)
+    if integrator == "lsoda":  # --drive included (it runs on LSODA only)
         import scipy.integrate  # noqa: F401  imported where LSODA runs; here, so wall_time_s is the run's alone
     t0 = time.perf_counter()
     bar = not args.json or sys.stderr.isatty()
@@ -245,7 +247,7 @@ def cmd_simulate(args) -> int:
             phases = drv.run_driven(cfg, x0, rpm, t_end, events, motor, progress=bar, rtol=args.rtol)
         else:
             phases = sim.run(cfg, rpm, x0, t_end, events, progress=bar, rtol=args.rtol, profile=profile,
-                             integrator=args.integrator)
+                             integrator=integrator)
     except sim.IntegrationError as e:
         raise NumericalFailure(f"simulate: {e} (reached t = {e.t_reached:.6g} s)",
                                {"phases": [], "converged": False, "t_reached": e.t_reached}) from None
@@ -256,7 +258,7 @@ def cmd_simulate(args) -> int:
         payload["speed_profile"] = args.speed_profile
     if motor is not None:
         payload["drive"] = motor.describe()
-    payload.update({"wall_time_s": wall, "n_rhs": sum(ph.n_rhs for ph in phases),
+    payload.update({"integrator": integrator, "rtol": args.rtol, "wall_time_s": wall, "n_rhs": sum(ph.n_rhs for ph in phases),
                     "n_jacobian": sum(ph.n_jac for ph in phases)})
     if out_dir is not None:
         try:
@@ -518,10 +520,10 @@ def add_commands(sub) -> None:
     s.add_argument("--format", default="npz", help="time series file: npz (default), csv or netcdf (an xarray "
                                                    "Dataset with units, timeseries.nc)")
     s.add_argument("--rtol", type=float, default=1e-6, help="integrator relative tolerance (default 1e-6)")
-    s.add_argument("--integrator", default="lsoda", help="lsoda (default: scipy, compiled f and Jacobian), cvodes "
-                   "(SUNDIALS through CasADi, no Python between steps), idas (the residual form, sparse Newton solves), "
-                   "cvodes-direct or idas-direct (the same with SUNDIALS called from C, IDAS with block-arrow Newton solves; need "
-                   "libsundials-dev)")
+    s.add_argument("--integrator", help="idas-direct (the default: SUNDIALS's IDAS called from C on the compiled "
+                   "library, block-arrow Newton solves), cvodes-direct (CVODES the same way), lsoda (scipy, compiled f and "
+                   "Jacobian called from Python; the one --drive runs on), cvodes or idas (SUNDIALS through CasADi, "
+                   "constant speed only)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_simulate)
 

@@ -114,18 +114,22 @@ def driver() -> ctypes.CDLL:
         _FAILED[source_key] = str(e)
         raise
     lib.ab_cvodes.restype = ctypes.c_int
-    lib.ab_cvodes.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _D, _P,
+    lib.ab_cvodes.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _D,
+                              ctypes.c_int, _P, _P, _D, _P,
                               ctypes.c_int, ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, ctypes.c_int, _P, _P, _P, _P, _PROGRESS,
                               ctypes.c_char_p, ctypes.c_int]
     lib.ab_idas.restype = ctypes.c_int
-    lib.ab_idas.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _V, _V, _V, _D, ctypes.c_int, _P, _P, _P, _D,
+    lib.ab_idas.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _V, _V, _V,
+                            _D, ctypes.c_int, _P, _P, _P, _D,
                             _P, ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, _LL, _P, _P, _PROGRESS,
                             ctypes.c_char_p, ctypes.c_int]
     lib.ab_idas_newton_solve.restype = ctypes.c_int
-    lib.ab_idas_newton_solve.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, ctypes.c_int, _LL, _P,
+    lib.ab_idas_newton_solve.argtypes = [ctypes.c_int, ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, _P, _D, ctypes.c_int, _LL, _P,
                                          _P]
     lib.ab_dense_solve.restype = ctypes.c_int
     lib.ab_dense_solve.argtypes = [ctypes.c_int, _P, _P, _P, ctypes.POINTER(ctypes.c_int)]
+    lib.ab_speed_at.restype = ctypes.c_int
+    lib.ab_speed_at.argtypes = [_P, ctypes.c_int, _P, _P, _P]
     lib.ab_outputs.restype = ctypes.c_int
     lib.ab_outputs.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, _V, _V, _V, ctypes.c_int, _P, ctypes.c_long]
     _LOADED[source_key] = lib
@@ -180,6 +184,26 @@ def _blocks(model, newton: str) -> np.ndarray:
         raise ValueError(f"newton must be one of {list(NEWTON_SOLVERS)}, not {newton!r}")
     sizes = model.structure.component_sizes if newton == "arrow" else (model.n_dof,)
     return np.array(sizes, dtype=np.int64)
+
+
+class _Speed:
+    """A speed profile as the driver takes it (``speed_t``): the law's array [kind, i_Omega, i_Omega_dot,
+    ...] (a NULL pointer for a constant speed) and its breaks, where the integrators stop exactly."""
+
+    def __init__(self, model, profile):
+        if profile is None:
+            self.law, self.stops = None, np.zeros(1)
+            self.n_stops = 0
+            return
+        kind, values = profile.law()
+        names = model.parameter_names
+        self.law = np.ascontiguousarray(np.r_[kind, names.index("Omega"), names.index("Omega_dot"), values], dtype=float)
+        self.stops = np.ascontiguousarray(sorted(profile.breaks) or [0.0], dtype=float)
+        self.n_stops = len(profile.breaks)
+
+    def args(self, p: np.ndarray) -> tuple:
+        """(n_p, p, law, n_stops, stops) of the driver's entry points."""
+        return len(p), _ptr(p), (None if self.law is None else _ptr(self.law)), self.n_stops, _ptr(self.stops)
 
 
 def _options(options) -> dict:
@@ -280,7 +304,7 @@ def _run(which: str, call, t0: float, t1: float, progress, out: np.ndarray) -> S
 
 
 def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, tangents=None,
-           tangents_in_error_test: bool = False, progress=None):
+           tangents_in_error_test: bool = False, progress=None, profile=None):
     """One call of the driver's CVODES: (x on ``grid`` (len(grid), 2N), S at grid[-1] (2N, k) or
     None, Stats).  ``tangents`` (2N, k): initial tangent vectors, each in the state's magnitudes,
     integrated as forward sensitivities S' = (df/dx) S.
@@ -291,7 +315,9 @@ def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, 
     steps, and so x, by about the tolerance, which at 1e-10 and a multiplier of 19 stalled Newton at
     a scaled residual of 4e-7.  ``options``: ``DEFAULT_OPTIONS``
     ("method": "bdf" with Newton on the compiled Jacobian, or "adams" with fixed-point iteration).
-    ``progress(dt)`` is called with the simulated time advanced, during the run."""
+    ``progress(dt)`` is called with the simulated time advanced, during the run.  ``profile`` (a
+    ``speed.Profile``): Omega and Omega_dot of ``p`` follow it (evaluated in C), and the integration
+    stops exactly at its breaks."""
     lib = driver()
     opts = _options(options)
     n = model.n_state
@@ -305,23 +331,25 @@ def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, 
     s0 = np.ascontiguousarray(np.asarray(tangents, dtype=float).reshape(n, -1).T) if k else np.zeros(1)
     xs = np.empty((len(grid), n))
     s_out = np.empty((k, n)) if k else np.zeros(1)
+    speed = _Speed(model, profile)
     st = _run("CVODES", lambda cb, raw, msg: lib.ab_cvodes(
-        n, _ptr(p), *_addresses(model, "rhs"), *_addresses(model, "rhs_jacobian"), float(t0), len(grid), _ptr(grid),
+        n, *speed.args(p), *_addresses(model, "rhs"), *_addresses(model, "rhs_jacobian"), float(t0), len(grid), _ptr(grid),
         _ptr(x0), float(rtol), _ptr(atol), int(opts["method"] == "adams"), int(opts["max_order"]),
         int(opts["max_steps"]), float(opts["max_step"]), k, int(tangents_in_error_test), _ptr(s0), _ptr(xs),
         _ptr(s_out), raw, cb, msg, _MSG), t0, float(grid[-1]), progress, xs)
     return xs, (s_out.T.copy() if k else None), st
 
 
-def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=None):
-    """As ``simulate.integrate_phase`` (the grid t0, t0 + dt, ..., t1; LSODA's tolerances), on CVODES
-    in C; returns (t, x (len(t), 2N), n_rhs, n_jac, Stats)."""
+def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=None, profile=None):
+    """As ``simulate.integrate_phase`` (the grid t0, t0 + dt, ..., t1; LSODA's tolerances; the speed
+    following ``profile``, a ``speed.Profile``, where given), on CVODES in C; returns (t, x (len(t), 2N),
+    n_rhs, n_jac, Stats)."""
     t = phase_grid(t0, t1, dt)
-    xs, _, st = cvodes(model, p, x0, t[1:], t0, rtol, options=options, progress=progress)
+    xs, _, st = cvodes(model, p, x0, t[1:], t0, rtol, options=options, progress=progress, profile=profile)
     return t, np.vstack([np.asarray(x0, dtype=float)[None, :], xs]), st.n_rhs, st.n_jac, st
 
 
-def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=None):
+def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=None, profile=None):
     """As ``integrate_phase``, on IDAS in C on the residual form; Newton solves by ``options["newton"]``."""
     lib = driver()
     opts = _options(options)
@@ -329,13 +357,15 @@ def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, prog
     nq, n = model.n_dof, model.n_state
     x0 = np.ascontiguousarray(x0, dtype=float)
     p = np.ascontiguousarray(p, dtype=float)
-    yp0 = np.ascontiguousarray(model.rhs(x0, p), dtype=float)  # [q_d; M^-1 F]: consistent q_d'
+    speed = _Speed(model, profile)
+    p0 = p if profile is None else profile.apply(p, *speed.law[1:3].astype(int))(t0)
+    yp0 = np.ascontiguousarray(model.rhs(x0, p0), dtype=float)  # [q_d; M^-1 F]: consistent q_d' at t0
     atol = np.ascontiguousarray(rtol * state_scale(model.coordinates), dtype=float)
     grid = np.ascontiguousarray(t[1:])
     ys = np.empty((len(grid), n))
     blocks = _blocks(model, opts["newton"])
     st = _run("IDAS", lambda cb, raw, msg: lib.ab_idas(
-        nq, _ptr(p), *_addresses(model, "dynamic_residual"), *_addresses(model, "residual_jacobian"),
+        nq, *speed.args(p), *_addresses(model, "dynamic_residual"), *_addresses(model, "residual_jacobian"),
         *_addresses(model, "mass_matrix"), float(t0), len(grid), _ptr(grid), _ptr(x0), _ptr(yp0), float(rtol),
         _ptr(atol), int(opts["max_order"]), int(opts["max_steps"]), float(opts["max_step"]),
         len(blocks), blocks.ctypes.data_as(_LL), _ptr(ys), raw, cb, msg, _MSG),
@@ -350,7 +380,7 @@ def idas_newton_solve(model, p, x, xd, cj: float, b, newton: str) -> np.ndarray:
     args = [np.ascontiguousarray(a, dtype=float) for a in (p, x, xd, b)]
     blocks = _blocks(model, newton)
     out = np.empty(model.n_state)
-    flag = lib.ab_idas_newton_solve(model.n_dof, _ptr(args[0]), *_addresses(model, "residual_jacobian"),
+    flag = lib.ab_idas_newton_solve(model.n_dof, len(args[0]), _ptr(args[0]), *_addresses(model, "residual_jacobian"),
                                     *_addresses(model, "mass_matrix"), _ptr(args[1]), _ptr(args[2]), float(cj),
                                     len(blocks), blocks.ctypes.data_as(_LL), _ptr(args[3]),
                                     _ptr(out))
@@ -359,6 +389,19 @@ def idas_newton_solve(model, p, x, xd, cj: float, b, newton: str) -> np.ndarray:
     if flag:
         raise IntegrationError(f"the {newton} Newton solve failed (flag {flag})", t_reached=0.0)
     return out
+
+
+def speed_at(profile, t) -> tuple[np.ndarray, np.ndarray]:
+    """(Omega, Omega_dot) (rad/s, rad/s^2) of ``profile`` at the times ``t`` as the driver evaluates
+    them (its ``speed_t`` of ``profile.law()``).  For tests."""
+    lib = driver()
+    kind, values = profile.law()
+    law = np.ascontiguousarray(np.r_[kind, 0, 1, values], dtype=float)
+    t = np.ascontiguousarray(np.atleast_1d(t), dtype=float)
+    w, wd = np.empty(len(t)), np.empty(len(t))
+    if lib.ab_speed_at(_ptr(law), len(t), _ptr(t), _ptr(w), _ptr(wd)):
+        raise ValueError(f"the driver refused the law of {profile!r}")
+    return w, wd
 
 
 def cvodes_dense_solve(A, b) -> tuple[np.ndarray, bool]:

@@ -68,14 +68,15 @@ class Rotor:
         return trace(self.config, param, float(start), float(stop), rpm)
 
     def simulate(self, rpm: float | None, t_end: float, events=(), ball_angles=None, rtol: float = 1e-6,
-                 progress: bool = False, speed_profile=None) -> Simulation:
+                 progress: bool = False, speed_profile=None, integrator: str | None = None) -> Simulation:
         """Integrate from the configured rotor's equilibrium at ``rpm`` for ``t_end`` s.
 
         ``events``: (time s, blade number) pairs, each removing that blade; ``ball_angles``:
         start the balls there (deg), the rest of the state at that equilibrium.
         ``speed_profile``: a ``speed.Profile`` or a spec such as ``"coast:15000:2"``
         (docs/speed_profiles.md); the speed follows it and the run starts at its first speed
-        (``rpm`` is then ignored, give None).
+        (``rpm`` is then ignored, give None).  ``integrator``: one of ``simulate.INTEGRATORS``, or
+        None for the default ("idas-direct"; "lsoda" with a speed profile).
         """
         from . import simulate as sim
         from . import speed
@@ -86,7 +87,7 @@ class Rotor:
         x0, label = sim.initial_state(self.config, float(rpm), ball_angles)
         evs = [sim.Event(float(t), int(b)) for t, b in events]
         phases = sim.run(self.config, float(rpm), x0, float(t_end), evs, progress=progress, rtol=rtol,
-                         profile=profile)
+                         profile=profile, integrator=sim.resolve_integrator(integrator, profile))
         return Simulation(float(rpm), tuple(phases), label)
 
 

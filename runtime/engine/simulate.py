@@ -1,9 +1,10 @@
 """Time integration with blade-loss events (paper Sec. V).
 
 Each phase runs from one event to the next on the compiled model of the blades present
-then, with LSODA (``scipy.integrate.odeint``: the stepping loop is Fortran, the
-right-hand side and its Jacobian are the compiled functions; it switches between Adams
-and BDF as the problem turns stiff).  At an event t:n the lost blade's coordinates and
+then, by default on IDAS called from C on the compiled library (``DEFAULT_INTEGRATOR``,
+``direct.py``: no Python between steps, a speed profile evaluated in C too); or on LSODA
+(``scipy.integrate.odeint``, the compiled right-hand side and Jacobian called from Python), which
+a limited-power drive (``drive.py``) runs on.  At an event t:n the lost blade's coordinates and
 rates are removed and every other coordinate and rate carries over unchanged (docs/modelling.md,
 "Blade loss in time").
 
@@ -130,6 +131,35 @@ def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, atol=None, progress=Non
 
 
 INTEGRATORS = ("lsoda", "cvodes", "idas", "cvodes-direct", "idas-direct")
+#: The integrator of a run, with or without a speed profile: measured fastest at the same tolerances
+#: (BENCHMARKS.md, table3_integrators, transient and paper stages).  A limited-power drive (the speed a
+#: degree of freedom, ``drive.py``) runs on ``DRIVE_INTEGRATOR``; so does a profile with no law the
+#: driver evaluates.
+DEFAULT_INTEGRATOR = "idas-direct"
+DRIVE_INTEGRATOR = "lsoda"
+PROFILE_INTEGRATORS = ("lsoda", "cvodes-direct", "idas-direct")
+
+
+def resolve_integrator(integrator: str | None, profile=None, driven: bool = False) -> str:
+    """The integrator a run uses: ``integrator``, or (None) the default for its kind of run (a speed
+    ``profile``, a ``driven`` speed).  ``ValueError`` for a name not in ``INTEGRATORS`` or one that
+    cannot run that kind."""
+    if integrator is not None and integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {', '.join(INTEGRATORS)}, not {integrator!r}")
+    if driven:
+        if integrator not in (None, DRIVE_INTEGRATOR):
+            raise ValueError(f"a limited-power drive runs on {DRIVE_INTEGRATOR} only, not on {integrator}")
+        return DRIVE_INTEGRATOR
+    if profile is not None:
+        try:
+            profile.law()
+        except NotImplementedError:
+            if integrator not in (None, "lsoda"):
+                raise ValueError(f"this speed profile runs on lsoda only, not on {integrator}") from None
+            return "lsoda"
+        if integrator not in (None, *PROFILE_INTEGRATORS):
+            raise ValueError(f"a speed profile runs on {', '.join(PROFILE_INTEGRATORS)}, not on {integrator}")
+    return DEFAULT_INTEGRATOR if integrator is None else integrator
 
 
 def sundials_phase(integrator: str):
@@ -142,30 +172,27 @@ def sundials_phase(integrator: str):
 
 
 def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event], rpm: float,
-             points_per_rev: int = 40, rtol: float = 1e-8, progress=None, integrator: str = "lsoda",
+             points_per_rev: int = 40, rtol: float = 1e-8, progress=None, integrator: str | None = None,
              profile=None, options=None) -> list[Phase]:
     """Run the phases.
 
     ``load_model(structure)`` gives the runtime model of a structure; ``p_of(model)``
     its parameter vector; ``x0`` the initial state of ``structure``'s model.
-    ``integrator``: "lsoda" (scipy, compiled f and Jacobian called from Python), "cvodes"
+    ``integrator``: None (``resolve_integrator``: "idas-direct", or "lsoda" with a profile),
+    "lsoda" (scipy, compiled f and Jacobian called from Python), "cvodes"
     (SUNDIALS through CasADi on the compiled functions, no Python between steps) or "idas"
     (SUNDIALS IDAS on the residual form with sparse Newton solves), ``runtime/engine/sundials.py``;
     "cvodes-direct" and "idas-direct": the same methods with SUNDIALS called from C on the compiled
     library (no CasADi; IDAS with block-arrow Newton solves), ``runtime/engine/direct.py``.
     ``options``: the SUNDIALS integrator's settings (``direct.DEFAULT_OPTIONS``, ``sundials.DEFAULT_OPTIONS``).
     The same tolerances every way.  ``profile`` (a ``speed.Profile``): the speed follows it
-    inside the integrator (``rpm`` is then ignored; LSODA only, the speed being a function of t
-    evaluated in Python).
+    inside the integrator (``rpm`` is then ignored; LSODA evaluates it in Python, the direct
+    integrators in C).
     """
-    if integrator not in INTEGRATORS:
-        raise ValueError(f"integrator must be one of {INTEGRATORS}, not {integrator!r}")
+    integrator = resolve_integrator(integrator, profile)
     if options and integrator == "lsoda":
         raise ValueError("integrator options are for the SUNDIALS integrators, not LSODA")
     if integrator != "lsoda":
-        if profile is not None:
-            raise ValueError(f"a speed profile runs on LSODA only (the speed is a function of time in Python), "
-                             f"not on {integrator}")
         from . import direct, sundials
 
         if integrator.endswith("-direct"):
@@ -183,8 +210,9 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
             names = model.parameter_names
             p_at = profile.apply(p, names.index("Omega"), names.index("Omega_dot"))
         if t1 > t0 and integrator != "lsoda":
+            kw = {} if profile is None else {"profile": profile}
             t, xs, n_rhs, n_jac, stats = sundials_phase(integrator)(model, p, x, t0, t1, dt, rtol, options=options,
-                                                                    progress=progress)
+                                                                    progress=progress, **kw)
         elif t1 > t0:
             t, xs, n_rhs, n_jac = integrate_phase(model, p, x, t0, t1, dt, rtol, progress=progress, p_at=p_at,
                                                   tcrit=profile.breaks if profile is not None else None)
@@ -246,7 +274,7 @@ def initial_state(cfg, rpm: float, ball_angles_deg=None):
 
 
 def run(cfg, rpm: float, x0, t_end: float, events, progress: bool = False, rtol: float = 1e-6,
-        points_per_rev: int = 40, integrator: str = "lsoda", profile=None) -> list[Phase]:
+        points_per_rev: int = 40, integrator: str | None = None, profile=None) -> list[Phase]:
     """The phases of a run of ``cfg`` at ``rpm`` (or following ``profile``, a ``speed.Profile``)."""
     from .analysis import model_of
 

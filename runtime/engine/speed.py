@@ -63,6 +63,13 @@ class Profile:
         ts = np.r_[np.linspace(0.0, t_end, 201), [b for b in self.breaks if b <= t_end]]
         return float(np.max(np.abs(self.rpm(ts))))
 
+    def law(self) -> tuple[int, np.ndarray]:
+        """The history in the form the direct integrators evaluate in C (``templates/sundials_driver.c``,
+        ``speed_t``): (1, [m, x_0 .. x_m, then c3, c2, c1, c0 of each piece]) for a piecewise cubic in
+        t - x_k held at its end values outside [x_0, x_m], or (2, [omega_0, tau]) for omega_0 e^(-t/tau);
+        rad/s.  A profile without one runs on LSODA only."""
+        raise NotImplementedError(f"{type(self).__name__} has no law the direct integrators evaluate")
+
     def apply(self, p: np.ndarray, i_omega: int, i_omega_dot: int):
         """``p_at(t)``: a copy of ``p`` with the speed and its rate of time t (one buffer, rewritten:
         the caller uses each vector before asking for the next)."""
@@ -106,6 +113,11 @@ class Ramp(Profile):
             return 0.0
         return math.copysign(self.rate, self.to_rpm - self.from_rpm) * RPM
 
+    def law(self) -> tuple[int, np.ndarray]:
+        # one piece from t = -1 s, so that t = 0 is inside it (the rate there is the ramp's, as omega_dot's)
+        slope = self.omega_dot(0.0) if self.duration > 0 else 0.0
+        return 1, np.array([1.0, -1.0, self.duration, 0.0, 0.0, slope, self.from_rpm * RPM - slope])
+
 
 @dataclass(frozen=True)
 class Coast(Profile):
@@ -123,6 +135,9 @@ class Coast(Profile):
 
     def omega_dot(self, t: float) -> float:
         return -self.omega(t) / self.tau
+
+    def law(self) -> tuple[int, np.ndarray]:
+        return 2, np.array([self.from_rpm * RPM, self.tau])
 
 
 class Table(Profile):
@@ -151,6 +166,10 @@ class Table(Profile):
         if t <= self.t[0] or t >= self.t[-1]:
             return 0.0
         return float(self._df(t))
+
+    def law(self) -> tuple[int, np.ndarray]:
+        x, c = self._f.x, self._f.c  # PPoly: c[:, k] the cubic's coefficients in t - x[k], highest first
+        return 1, np.concatenate([[len(x) - 1], x, c.T.ravel()])
 
     def __repr__(self) -> str:
         return f"Table({self.source!r}, {len(self.t)} points)"

@@ -317,13 +317,93 @@ static int all_finite(const double *v, ci n) {
   return 1;
 }
 
+/* A prescribed speed history Omega(t) (the caller's ``speed`` array, NULL for a constant speed):
+ *   [kind, i_omega, i_omega_dot, ...] with kind SPEED_PPOLY: [m, x_0 .. x_m, c_k3, c_k2, c_k1, c_k0 for
+ *   each piece k] (Omega = c_k3 s^3 + c_k2 s^2 + c_k1 s + c_k0, s = t - x_k, on [x_k, x_k+1]; held at
+ *   its end values, with rate 0, outside [x_0, x_m]), or kind SPEED_EXP: [omega_0, tau] (Omega =
+ *   omega_0 exp(-t / tau) for t >= 0).  Omega and its rate are written into p at each t. */
+#define SPEED_PPOLY 1
+#define SPEED_EXP 2
+typedef struct {
+  int kind, i_omega, i_omega_dot, m;
+  const double *x, *c;
+  double omega0, tau;
+} speed_t;
+
+static int speed_init(speed_t *v, const double *a, ci n_p) {
+  memset(v, 0, sizeof *v);
+  if (!a) return 0;
+  v->kind = (int)a[0];
+  v->i_omega = (int)a[1];
+  v->i_omega_dot = (int)a[2];
+  if (v->i_omega < 0 || v->i_omega >= n_p || v->i_omega_dot < 0 || v->i_omega_dot >= n_p) return -1;
+  if (v->kind == SPEED_PPOLY) {
+    v->m = (int)a[3];
+    v->x = a + 4;
+    v->c = a + 4 + v->m + 1;
+    return v->m >= 1 ? 0 : -1;
+  }
+  if (v->kind == SPEED_EXP) {
+    v->omega0 = a[3];
+    v->tau = a[4];
+    return v->tau > 0 ? 0 : -1;
+  }
+  return -1;
+}
+
+/* p[i_omega], p[i_omega_dot] := Omega(t), Omega'(t) */
+static void speed_at(const speed_t *v, double t, double *p) {
+  if (!v->kind) return;
+  double w, wd;
+  if (v->kind == SPEED_EXP) {
+    double tt = t > 0.0 ? t : 0.0;
+    w = v->omega0 * exp(-tt / v->tau);
+    wd = -w / v->tau;
+  } else {
+    const double *x = v->x;
+    int m = v->m, k;
+    if (t <= x[0] || t >= x[m]) { /* held: the value at the nearer end */
+      k = t <= x[0] ? 0 : m - 1;
+      const double *c = v->c + 4 * k;
+      double s = t <= x[0] ? 0.0 : x[m] - x[m - 1];
+      w = ((c[0] * s + c[1]) * s + c[2]) * s + c[3];
+      wd = 0.0;
+    } else {
+      int lo = 0, hi = m; /* x[lo] <= t < x[hi] */
+      while (hi - lo > 1) { int mid = (lo + hi) / 2; if (x[mid] <= t) lo = mid; else hi = mid; }
+      k = lo;
+      const double *c = v->c + 4 * k;
+      double s = t - x[k];
+      w = ((c[0] * s + c[1]) * s + c[2]) * s + c[3];
+      wd = (3.0 * c[0] * s + 2.0 * c[1]) * s + c[2];
+    }
+  }
+  p[v->i_omega] = w;
+  p[v->i_omega_dot] = wd;
+}
+
+/* The law at each of the n times t: omega, omega_dot (for tests); 0, or -1 for a bad law */
+int ab_speed_at(const double *speed, int n, const double *t, double *omega, double *omega_dot) {
+  speed_t v;
+  double p[2] = {0.0, 0.0};
+  if (!speed || speed_init(&v, speed, 2) || !v.kind) return -1;
+  for (int i = 0; i < n; i++) {
+    speed_at(&v, t[i], p);
+    omega[i] = p[v.i_omega];
+    omega_dot[i] = p[v.i_omega_dot];
+  }
+  return 0;
+}
+
 typedef struct {
   ci n;               /* states (CVODES: 2N; IDAS: 2N) */
   ci nq;              /* N */
-  const double *p;
+  double *p;          /* the caller's p, copied: the speed law rewrites Omega and its rate at each t */
+  speed_t speed;
   ab_fun f, jac;      /* CVODES: rhs, rhs_jacobian */
   ci *run_ptr, *run_row, *run_len, *run_at; /* CVODES sensitivities: df/dx's columns as runs of rows */
   double *jac_at;     /* CVODES: the y whose df/dx jac holds (n), when jac_valid */
+  double jac_t;       /* and its t (with a speed law, df/dx depends on t too) */
   int jac_valid;
   ab_fun res, rjac, mass; /* IDAS: dynamic_residual, residual_jacobian, mass_matrix */
   int n_blocks;       /* IDAS: the hub's and each component's coordinate counts, in state order */
@@ -354,11 +434,25 @@ static int context_new(SUNContext *ctx, void *user) {
   return 0;
 }
 
+/* d->p := a copy of the caller's p (n_p values) and d->speed from its speed array; -1 if bad */
+static int params_init(ab_data *d, const double *p, int n_p, const double *speed) {
+  if (n_p < 1 || !(d->p = malloc((size_t)n_p * sizeof(double)))) return -1;
+  memcpy(d->p, p, (size_t)n_p * sizeof(double));
+  return speed_init(&d->speed, speed, n_p);
+}
+
+/* The first of the sorted stops (a speed law's breaks) after t0, for integrate_to */
+static int first_stop(int n_stops, const double *stops, double t0) {
+  int i = 0;
+  while (i < n_stops && stops[i] <= t0) i++;
+  return i;
+}
+
 /* ---- CVODES ------------------------------------------------------------------------------ */
 
 static int cv_rhs(sunrealtype t, N_Vector y, N_Vector ydot, void *user) {
   ab_data *d = user;
-  (void)t;
+  speed_at(&d->speed, t, d->p);
   d->f.arg[0] = N_VGetArrayPointer(y);
   d->f.arg[1] = d->p;
   d->f.res[0] = N_VGetArrayPointer(ydot);
@@ -368,9 +462,12 @@ static int cv_rhs(sunrealtype t, N_Vector y, N_Vector ydot, void *user) {
 
 /* df/dx at y into d->jac, evaluated only for a y other than the last one (the sensitivities' staggered
  * corrector asks at the same y in each of its iterations; cv_jac and cv_sens share the one cache) */
-static int jacobian_at(ab_data *d, const double *y) {
-  if (d->jac_valid && !memcmp(d->jac_at, y, (size_t)d->n * sizeof(double))) return 0;
+static int jacobian_at(ab_data *d, double t, const double *y) {
+  if (d->jac_valid && (!d->speed.kind || d->jac_t == t) && !memcmp(d->jac_at, y, (size_t)d->n * sizeof(double)))
+    return 0;
   d->jac_valid = 0;
+  speed_at(&d->speed, t, d->p);
+  d->jac_t = t;
   d->jac.arg[0] = y;
   d->jac.arg[1] = d->p;
   if (fun_call(&d->jac)) return -1;
@@ -382,8 +479,8 @@ static int jacobian_at(ab_data *d, const double *y) {
 static int cv_jac(sunrealtype t, N_Vector y, N_Vector fy, SUNMatrix J, void *user, N_Vector t1, N_Vector t2,
                   N_Vector t3) {
   ab_data *d = user;
-  (void)t; (void)fy; (void)t1; (void)t2; (void)t3;
-  if (jacobian_at(d, N_VGetArrayPointer(y))) return -1;
+  (void)fy; (void)t1; (void)t2; (void)t3;
+  if (jacobian_at(d, t, N_VGetArrayPointer(y))) return -1;
   double *a = SUNDenseMatrix_Data(J);
   ci n = d->n;
   memset(a, 0, (size_t)(n * n) * sizeof(double));
@@ -422,8 +519,8 @@ static int jac_runs(ab_data *d) {
 static int cv_sens(int ns, sunrealtype t, N_Vector y, N_Vector ydot, N_Vector *yS, N_Vector *ySdot, void *user,
                    N_Vector t1, N_Vector t2) {
   ab_data *d = user;
-  (void)t; (void)ydot; (void)t1; (void)t2;
-  if (jacobian_at(d, N_VGetArrayPointer(y))) return -1;
+  (void)ydot; (void)t1; (void)t2;
+  if (jacobian_at(d, t, N_VGetArrayPointer(y))) return -1;
   const double *v = d->jac.val[0];
   for (int i = 0; i < ns; i++) {
     const double *s = N_VGetArrayPointer(yS[i]);
@@ -444,14 +541,14 @@ static int cv_sens(int ns, sunrealtype t, N_Vector y, N_Vector ydot, N_Vector *y
 
 /* stats: [t reached, steps, f evaluations, Jacobians, linear setups, error-test failures,
  *         nonlinear iterations, nonlinear convergence failures, sensitivity f evaluations] */
-int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *jac, void *jac_work, void *jac_sp,
+int ab_cvodes(int n, int n_p, const double *p, const double *speed, int n_stops, const double *stops, void *f,
+              void *f_work, void *f_sp, void *jac, void *jac_work, void *jac_sp,
               double t0, int n_grid, const double *grid, const double *x0, double rtol, const double *atol,
               int adams, int max_order, long max_steps, double max_step, int n_sens, int sens_in_error_test, const double *s0,
               double *x_out, double *s_out, double *stats, void *progress, char *msg, int msg_len) {
   ab_data d;
   memset(&d, 0, sizeof d);
   d.n = n;
-  d.p = p;
   d.msg = msg;
   d.msg_len = msg_len;
   if (msg_len > 0) msg[0] = '\0';
@@ -463,7 +560,8 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
   SUNLinearSolver LS = NULL;
   SUNNonlinearSolver NLS = NULL, NLS_sens = NULL;
   void *mem = NULL;
-  if (n <= 0 || n_grid < 1 || fun_init(&d.f, f, f_work, f_sp, 1) || !dense_vector(&d.f, 0, n) ||
+  if (n <= 0 || n_grid < 1 || params_init(&d, p, n_p, speed) || fun_init(&d.f, f, f_work, f_sp, 1) ||
+      !dense_vector(&d.f, 0, n) ||
       fun_init(&d.jac, jac, jac_work, jac_sp, 1) || d.jac.nrow[0] != n || d.jac.ncol[0] != n ||
       !(d.jac_at = malloc((size_t)n * sizeof(double)))) {
     if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
@@ -510,9 +608,17 @@ int ab_cvodes(int n, const double *p, void *f, void *f_work, void *f_sp, void *j
     }
   }
   double last = wall_now();
+  int next = first_stop(n_stops, stops, t0);
+  sunrealtype t = t0;
   for (int k = 0; k < n_grid; k++) {
-    sunrealtype t;
-    flag = CVode(mem, grid[k], y, &t, CV_NORMAL);
+    for (; next < n_stops && stops[next] <= grid[k]; next++) { /* exactly at each break of the speed law */
+      if ((flag = CVodeSetStopTime(mem, stops[next])) || (flag = CVode(mem, stops[next], y, &t, CV_NORMAL)) < 0 ||
+          (flag = CVodeClearStopTime(mem))) {
+        stats[0] = t;
+        goto done;
+      }
+    }
+    flag = t < grid[k] ? CVode(mem, grid[k], y, &t, CV_NORMAL) : 0; /* a grid point on a break: reached */
     stats[0] = t;
     if (flag < 0) goto done;
     memcpy(x_out + (size_t)k * n, N_VGetArrayPointer(y), (size_t)n * sizeof(double));
@@ -552,7 +658,7 @@ done:
   if (ctx) SUNContext_Free(&ctx);
   fun_free(&d.f);
   fun_free(&d.jac);
-  free(d.run_ptr); free(d.run_row); free(d.run_len); free(d.run_at); free(d.jac_at);
+  free(d.run_ptr); free(d.run_row); free(d.run_len); free(d.run_at); free(d.jac_at); free(d.p);
   return flag;
 }
 
@@ -560,7 +666,7 @@ done:
 
 static int ida_res(sunrealtype t, N_Vector yy, N_Vector yp, N_Vector rr, void *user) {
   ab_data *d = user;
-  (void)t;
+  speed_at(&d->speed, t, d->p);
   ci nq = d->nq;
   double *y = N_VGetArrayPointer(yy), *v = N_VGetArrayPointer(yp), *r = N_VGetArrayPointer(rr);
   for (ci i = 0; i < nq; i++) r[i] = v[i] - y[nq + i];
@@ -584,6 +690,7 @@ static void ida_data_free(ab_data *d) {
   fun_free(&d->res); /* a no-op when not initialised (zeroed) */
   fun_free(&d->rjac);
   fun_free(&d->mass);
+  free(d->p);
 }
 
 /* IDAS's Jacobian call: the blocks dE/dq, dE/dq_d and M at (y, y'), and cj, for the reduced solver's
@@ -591,9 +698,10 @@ static void ida_data_free(ab_data *d) {
 static int ida_jac(sunrealtype t, sunrealtype cj, N_Vector yy, N_Vector yp, N_Vector rr, SUNMatrix J, void *user,
                    N_Vector t1, N_Vector t2, N_Vector t3) {
   ab_data *d = user;
-  (void)t; (void)rr; (void)J; (void)t1; (void)t2; (void)t3;
+  (void)rr; (void)J; (void)t1; (void)t2; (void)t3;
   ci nq = d->nq;
   double *y = N_VGetArrayPointer(yy), *v = N_VGetArrayPointer(yp);
+  speed_at(&d->speed, t, d->p);
   d->rjac.arg[0] = y;
   d->rjac.arg[1] = y + nq;
   d->rjac.arg[2] = v + nq;
@@ -802,23 +910,23 @@ static SUNLinearSolver reduced_new(ab_data *d, SUNContext ctx) {
 }
 
 /* an IDAS call's data before its functions are read (ab_idas and the test entry points) */
-static void ida_data_init(ab_data *d, int nq, const double *p, int n_blocks, const long long *blocks) {
+static void ida_data_init(ab_data *d, int nq, int n_blocks, const long long *blocks) {
   memset(d, 0, sizeof *d);
   d->nq = nq;
   d->n = 2 * (ci)nq;
-  d->p = p;
   d->n_blocks = n_blocks;
   d->blocks = blocks;
 }
 
 /* stats: as ab_cvodes (f evaluations are residual evaluations; the last entry 0) */
-int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, void *rjac, void *rjac_work,
+int ab_idas(int nq, int n_p, const double *p, const double *speed, int n_stops, const double *stops, void *res,
+            void *res_work, void *res_sp, void *rjac, void *rjac_work,
             void *rjac_sp, void *mass, void *mass_work, void *mass_sp, double t0, int n_grid, const double *grid,
             const double *y0, const double *yp0, double rtol, const double *atol, int max_order, long max_steps,
             double max_step, int n_blocks, const long long *blocks, double *y_out, double *stats,
             void *progress, char *msg, int msg_len) {
   ab_data d;
-  ida_data_init(&d, nq, p, n_blocks, blocks);
+  ida_data_init(&d, nq, n_blocks, blocks);
   d.msg = msg;
   d.msg_len = msg_len;
   if (msg_len > 0) msg[0] = '\0';
@@ -830,7 +938,8 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
   SUNMatrix A = NULL;
   SUNLinearSolver LS = NULL;
   void *mem = NULL;
-  if (nq <= 0 || n_grid < 1 || fun_init(&d.res, res, res_work, res_sp, 1) || !dense_vector(&d.res, 0, nq) ||
+  if (nq <= 0 || n_grid < 1 || params_init(&d, p, n_p, speed) || fun_init(&d.res, res, res_work, res_sp, 1) ||
+      !dense_vector(&d.res, 0, nq) ||
       fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) || fun_init(&d.mass, mass, mass_work, mass_sp, 1) ||
       !blocks_square(&d)) {
     if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
@@ -862,9 +971,17 @@ int ab_idas(int nq, const double *p, void *res, void *res_work, void *res_sp, vo
       (max_step > 0 && (flag = IDASetMaxStep(mem, max_step))))
     goto done;
   double last = wall_now();
+  int next = first_stop(n_stops, stops, t0);
+  sunrealtype t = t0;
   for (int k = 0; k < n_grid; k++) {
-    sunrealtype t;
-    flag = IDASolve(mem, grid[k], &t, y, yp, IDA_NORMAL);
+    for (; next < n_stops && stops[next] <= grid[k]; next++) { /* exactly at each break of the speed law */
+      if ((flag = IDASetStopTime(mem, stops[next])) || (flag = IDASolve(mem, stops[next], &t, y, yp, IDA_NORMAL)) < 0 ||
+          (flag = IDAClearStopTime(mem))) {
+        stats[0] = t;
+        goto done;
+      }
+    }
+    flag = t < grid[k] ? IDASolve(mem, grid[k], &t, y, yp, IDA_NORMAL) : 0; /* a grid point on a break: reached */
     stats[0] = t;
     if (flag < 0) goto done;
     memcpy(y_out + (size_t)k * n, N_VGetArrayPointer(y), (size_t)n * sizeof(double));
@@ -897,17 +1014,17 @@ done:
 
 /* One Newton solve J x = b at (y, y', cj) as ab_idas makes it, over the given blocks: for tests of the
  * solver against a dense solve of the 2N x 2N matrix. */
-int ab_idas_newton_solve(int nq, const double *p, void *rjac, void *rjac_work, void *rjac_sp, void *mass, void *mass_work,
+int ab_idas_newton_solve(int nq, int n_p, const double *p, void *rjac, void *rjac_work, void *rjac_sp, void *mass, void *mass_work,
                          void *mass_sp, const double *y0, const double *yp0, double cj, int n_blocks,
                          const long long *blocks, const double *b, double *x_out) {
   ab_data d;
-  ida_data_init(&d, nq, p, n_blocks, blocks);
+  ida_data_init(&d, nq, n_blocks, blocks);
   int flag = -1000;
   SUNContext ctx = NULL;
   SUNLinearSolver LS = NULL;
   N_Vector y = NULL, yp = NULL, bv = NULL, x = NULL;
-  if (nq <= 0 || fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) || fun_init(&d.mass, mass, mass_work, mass_sp, 1) ||
-      !blocks_square(&d) || context_new(&ctx, NULL))
+  if (nq <= 0 || params_init(&d, p, n_p, NULL) || fun_init(&d.rjac, rjac, rjac_work, rjac_sp, 2) ||
+      fun_init(&d.mass, mass, mass_work, mass_sp, 1) || !blocks_square(&d) || context_new(&ctx, NULL))
     goto done;
   y = new_vector(d.n, ctx);
   yp = new_vector(d.n, ctx);
