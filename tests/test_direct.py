@@ -499,7 +499,37 @@ def test_the_speed_law_in_c_is_the_profiles():
     for prof in (speed.Ramp(3000.0, 6000.0, 250.0), speed.Ramp(6000.0, 3000.0, 500.0), speed.Ramp(4000.0, 4000.0, 1.0),
                  speed.Coast(15000.0, 2.0), _table_profile()):
         t = np.r_[np.linspace(0.0, 15.0, 301), 0.004, 0.01, 0.02, 12.0, 6.0]
-        w, wd = direct.speed_at(prof, t)
+        w, wd = direct.law_at(prof.law(), t)
         for k, tk in enumerate(t):
             assert w[k] == pytest.approx(prof.omega(float(tk)), rel=1e-12, abs=1e-9), (prof, tk)
             assert wd[k] == pytest.approx(prof.omega_dot(float(tk)), rel=1e-9, abs=1e-9), (prof, tk)
+
+
+@pytest.mark.parametrize("table", [False, True])
+def test_a_limited_power_drive_in_c_gives_lsodas_run(table, tmp_path):
+    """drive.DrivenModel's equations in C (y = [x; Omega], the dense Jacobian with d/dOmega by central
+    differences) against LSODA on DrivenModel in Python, at rtol 1e-10 over 0.05 s from 3000 rpm, blade 3
+    lost: the linear motor and a PCHIP torque table (measured: 1.0e-6 of the state scale, 1e-4 rpm)."""
+    from autobal.runtime.engine import drive
+
+    motor = drive.Motor(6.0, 20000.0, 1e-4, 0.01) if not table else \
+        drive.Motor(J_m=1e-4, c_r=0.0, table=((0.0, 4000.0, 8000.0, 20000.0), (7.0, 6.0, 4.5, 0.0)), source="t")
+    cfg = defaults().replace(blades__missing=[3])
+    x0, _ = sim.initial_state(cfg, 3000.0)
+    a, b = (drive.run_driven(cfg, x0, 3000.0, 0.05, [], motor, rtol=1e-10, integrator=integ)[0]
+            for integ in ("lsoda", "cvodes-direct"))
+    assert np.array_equal(a.t, b.t) and a.rpm[-1] - a.rpm[0] > 300.0  # the drive really accelerated it
+    assert np.max(np.abs(a.x - b.x) / sim.state_scale(a.coordinates)) < 1e-5
+    assert np.max(np.abs(a.rpm - b.rpm)) < 1e-3
+    assert np.max(np.abs(a.bearing_load - b.bearing_load)) < 1e-6 * a.bearing_load.max()
+
+
+def test_the_motor_law_in_c_is_the_motors_torque():
+    from autobal.runtime.engine import drive
+    from autobal.runtime.engine.speed import RPM
+
+    for motor in (drive.Motor(6.0, 20000.0), drive.Motor(table=((500.0, 4000.0, 8000.0, 20000.0), (7.0, 6.0, 4.5, 0.0)))):
+        om = np.r_[0.0, np.linspace(1.0, 25000.0, 401) * RPM, 4000.0 * RPM]
+        tau, slope = direct.law_at(motor.law(), om)
+        assert np.allclose(tau, [motor.torque(w) for w in om], rtol=1e-12, atol=1e-12)
+        assert np.allclose(slope, [motor.torque_slope(w) for w in om], rtol=1e-9, atol=1e-12)

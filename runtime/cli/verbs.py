@@ -238,13 +238,14 @@ def cmd_simulate(args) -> int:
             x0, start = sim.initial_state(cfg, rpm, balls)
     except analysis.EquilibriumFailure as e:
         raise NumericalFailure(str(e), {"phases": [], "converged": False}) from None
-    if integrator == "lsoda":  # --drive included (it runs on LSODA only)
+    if integrator == "lsoda":
         import scipy.integrate  # noqa: F401  imported where LSODA runs; here, so wall_time_s is the run's alone
     t0 = time.perf_counter()
     bar = not args.json or sys.stderr.isatty()
     try:
         if motor is not None:
-            phases = drv.run_driven(cfg, x0, rpm, t_end, events, motor, progress=bar, rtol=args.rtol)
+            phases = drv.run_driven(cfg, x0, rpm, t_end, events, motor, progress=bar, rtol=args.rtol,
+                                    integrator=integrator)
         else:
             phases = sim.run(cfg, rpm, x0, t_end, events, progress=bar, rtol=args.rtol, profile=profile,
                              integrator=integrator)
@@ -521,8 +522,8 @@ def add_commands(sub) -> None:
                                                    "Dataset with units, timeseries.nc)")
     s.add_argument("--rtol", type=float, default=1e-6, help="integrator relative tolerance (default 1e-6)")
     s.add_argument("--integrator", help="idas-direct (the default: SUNDIALS's IDAS called from C on the compiled "
-                   "library, block-arrow Newton solves), cvodes-direct (CVODES the same way), lsoda (scipy, compiled f and "
-                   "Jacobian called from Python; the one --drive runs on), cvodes or idas (SUNDIALS through CasADi, "
+                   "library, block-arrow Newton solves), cvodes-direct (CVODES the same way; the default with --drive), "
+                   "lsoda (scipy, compiled f and Jacobian called from Python), cvodes or idas (SUNDIALS through CasADi, "
                    "constant speed only)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_simulate)

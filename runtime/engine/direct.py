@@ -114,7 +114,7 @@ def driver() -> ctypes.CDLL:
         _FAILED[source_key] = str(e)
         raise
     lib.ab_cvodes.restype = ctypes.c_int
-    lib.ab_cvodes.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _D,
+    lib.ab_cvodes.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, _P, ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _D,
                               ctypes.c_int, _P, _P, _D, _P,
                               ctypes.c_int, ctypes.c_int, ctypes.c_long, _D, ctypes.c_int, ctypes.c_int, _P, _P, _P, _P, _PROGRESS,
                               ctypes.c_char_p, ctypes.c_int]
@@ -128,8 +128,8 @@ def driver() -> ctypes.CDLL:
                                          _P]
     lib.ab_dense_solve.restype = ctypes.c_int
     lib.ab_dense_solve.argtypes = [ctypes.c_int, _P, _P, _P, ctypes.POINTER(ctypes.c_int)]
-    lib.ab_speed_at.restype = ctypes.c_int
-    lib.ab_speed_at.argtypes = [_P, ctypes.c_int, _P, _P, _P]
+    lib.ab_law_at.restype = ctypes.c_int
+    lib.ab_law_at.argtypes = [_P, ctypes.c_int, _P, _P, _P]
     lib.ab_outputs.restype = ctypes.c_int
     lib.ab_outputs.argtypes = [ctypes.c_int, ctypes.c_int, _P, _P, _V, _V, _V, ctypes.c_int, _P, ctypes.c_long]
     _LOADED[source_key] = lib
@@ -186,18 +186,25 @@ def _blocks(model, newton: str) -> np.ndarray:
     return np.array(sizes, dtype=np.int64)
 
 
+def _law(law: tuple[int, np.ndarray]) -> np.ndarray:
+    """A (kind, values) law (``speed.Profile.law``, ``drive.Motor.law``) as the driver's ``law_t`` array."""
+    kind, values = law
+    return np.r_[kind, values]
+
+
 class _Speed:
-    """A speed profile as the driver takes it (``speed_t``): the law's array [kind, i_Omega, i_Omega_dot,
-    ...] (a NULL pointer for a constant speed) and its breaks, where the integrators stop exactly."""
+    """A speed profile as the driver takes it (``speed_t``): [i_Omega, i_Omega_dot, law] (a NULL pointer
+    for a constant speed) and the law's breaks, where the integrators stop exactly."""
 
     def __init__(self, model, profile):
+        self.indices = None
         if profile is None:
             self.law, self.stops = None, np.zeros(1)
             self.n_stops = 0
             return
-        kind, values = profile.law()
         names = model.parameter_names
-        self.law = np.ascontiguousarray(np.r_[kind, names.index("Omega"), names.index("Omega_dot"), values], dtype=float)
+        self.indices = (names.index("Omega"), names.index("Omega_dot"))
+        self.law = np.ascontiguousarray(np.r_[self.indices, _law(profile.law())], dtype=float)
         self.stops = np.ascontiguousarray(sorted(profile.breaks) or [0.0], dtype=float)
         self.n_stops = len(profile.breaks)
 
@@ -304,7 +311,7 @@ def _run(which: str, call, t0: float, t1: float, progress, out: np.ndarray) -> S
 
 
 def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, tangents=None,
-           tangents_in_error_test: bool = False, progress=None, profile=None):
+           tangents_in_error_test: bool = False, progress=None, profile=None, drive=None):
     """One call of the driver's CVODES: (x on ``grid`` (len(grid), 2N), S at grid[-1] (2N, k) or
     None, Stats).  ``tangents`` (2N, k): initial tangent vectors, each in the state's magnitudes,
     integrated as forward sensitivities S' = (df/dx) S.
@@ -317,7 +324,8 @@ def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, 
     ("method": "bdf" with Newton on the compiled Jacobian, or "adams" with fixed-point iteration).
     ``progress(dt)`` is called with the simulated time advanced, during the run.  ``profile`` (a
     ``speed.Profile``): Omega and Omega_dot of ``p`` follow it (evaluated in C), and the integration
-    stops exactly at its breaks."""
+    stops exactly at its breaks.  ``drive``: the driver's ``drive_t`` array (``integrate_driven_phase``),
+    the state then y = [x; Omega] (2N + 1)."""
     lib = driver()
     opts = _options(options)
     n = model.n_state
@@ -325,15 +333,18 @@ def cvodes(model, p, x0, grid, t0: float, rtol: float, atol=None, options=None, 
     p = np.ascontiguousarray(p, dtype=float)
     grid = np.ascontiguousarray(grid, dtype=float)
     atol = np.ascontiguousarray(rtol * state_scale(model.coordinates) if atol is None else atol, dtype=float)
-    if x0.shape != (n,) or atol.shape != (n,):
-        raise ValueError(f"x0 and atol must have {n} values")
     k = 0 if tangents is None else int(np.asarray(tangents).reshape(n, -1).shape[1])
     s0 = np.ascontiguousarray(np.asarray(tangents, dtype=float).reshape(n, -1).T) if k else np.zeros(1)
-    xs = np.empty((len(grid), n))
     s_out = np.empty((k, n)) if k else np.zeros(1)
     speed = _Speed(model, profile)
+    n_p, p_, law, n_stops, stops = speed.args(p)
+    drive_ = None if drive is None else _ptr(drive)
+    ny = n + (drive is not None)
+    if x0.shape != (ny,) or atol.shape != (ny,):
+        raise ValueError(f"x0 and atol must have {ny} values")
+    xs = np.empty((len(grid), ny))
     st = _run("CVODES", lambda cb, raw, msg: lib.ab_cvodes(
-        n, *speed.args(p), *_addresses(model, "rhs"), *_addresses(model, "rhs_jacobian"), float(t0), len(grid), _ptr(grid),
+        n, n_p, p_, law, drive_, n_stops, stops, *_addresses(model, "rhs"), *_addresses(model, "rhs_jacobian"), float(t0), len(grid), _ptr(grid),
         _ptr(x0), float(rtol), _ptr(atol), int(opts["method"] == "adams"), int(opts["max_order"]),
         int(opts["max_steps"]), float(opts["max_step"]), k, int(tangents_in_error_test), _ptr(s0), _ptr(xs),
         _ptr(s_out), raw, cb, msg, _MSG), t0, float(grid[-1]), progress, xs)
@@ -349,6 +360,19 @@ def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=
     return t, np.vstack([np.asarray(x0, dtype=float)[None, :], xs]), st.n_rhs, st.n_jac, st
 
 
+def integrate_driven_phase(model, p, y0, t0, t1, dt, rtol, atol, motor, progress=None):
+    """A phase of the rotor driven by ``motor`` (a ``drive.Motor``; ``drive.DrivenModel``'s equations
+    in C): CVODES on y = [x; Omega] (2N + 1) with the dense Jacobian of ``DrivenModel.rhs_jacobian``
+    (d/dOmega by central differences), on the grid t0, t0 + dt, ..., t1; ``atol`` (2N + 1).  Returns
+    (t, y (len(t), 2N + 1), n_rhs, n_jac, Stats)."""
+    names = model.parameter_names
+    drive = np.ascontiguousarray(np.r_[motor.J_m, motor.c_r, names.index("k_t"), names.index("c_t"), model.index("phi"),
+                                       names.index("Omega"), names.index("Omega_dot"), _law(motor.law())], dtype=float)
+    t = phase_grid(t0, t1, dt)
+    ys, _, st = cvodes(model, p, y0, t[1:], t0, rtol, atol, progress=progress, drive=drive)
+    return t, np.vstack([np.asarray(y0, dtype=float)[None, :], ys]), st.n_rhs, st.n_jac, st
+
+
 def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, progress=None, profile=None):
     """As ``integrate_phase``, on IDAS in C on the residual form; Newton solves by ``options["newton"]``."""
     lib = driver()
@@ -358,7 +382,7 @@ def integrate_phase_idas(model, p, x0, t0, t1, dt, rtol=1e-8, options=None, prog
     x0 = np.ascontiguousarray(x0, dtype=float)
     p = np.ascontiguousarray(p, dtype=float)
     speed = _Speed(model, profile)
-    p0 = p if profile is None else profile.apply(p, *speed.law[1:3].astype(int))(t0)
+    p0 = p if profile is None else profile.apply(p, *speed.indices)(t0)
     yp0 = np.ascontiguousarray(model.rhs(x0, p0), dtype=float)  # [q_d; M^-1 F]: consistent q_d' at t0
     atol = np.ascontiguousarray(rtol * state_scale(model.coordinates), dtype=float)
     grid = np.ascontiguousarray(t[1:])
@@ -391,17 +415,16 @@ def idas_newton_solve(model, p, x, xd, cj: float, b, newton: str) -> np.ndarray:
     return out
 
 
-def speed_at(profile, t) -> tuple[np.ndarray, np.ndarray]:
-    """(Omega, Omega_dot) (rad/s, rad/s^2) of ``profile`` at the times ``t`` as the driver evaluates
-    them (its ``speed_t`` of ``profile.law()``).  For tests."""
+def law_at(law: tuple[int, np.ndarray], s) -> tuple[np.ndarray, np.ndarray]:
+    """(values, derivatives) of a (kind, values) law (``speed.Profile.law``, ``drive.Motor.law``) at the
+    points ``s`` as the driver evaluates it (its ``law_t``).  For tests."""
     lib = driver()
-    kind, values = profile.law()
-    law = np.ascontiguousarray(np.r_[kind, 0, 1, values], dtype=float)
-    t = np.ascontiguousarray(np.atleast_1d(t), dtype=float)
-    w, wd = np.empty(len(t)), np.empty(len(t))
-    if lib.ab_speed_at(_ptr(law), len(t), _ptr(t), _ptr(w), _ptr(wd)):
-        raise ValueError(f"the driver refused the law of {profile!r}")
-    return w, wd
+    a = np.ascontiguousarray(_law(law), dtype=float)
+    s = np.ascontiguousarray(np.atleast_1d(s), dtype=float)
+    v, dv = np.empty(len(s)), np.empty(len(s))
+    if lib.ab_law_at(_ptr(a), len(s), _ptr(s), _ptr(v), _ptr(dv)):
+        raise ValueError(f"the driver refused the law {law!r}")
+    return v, dv
 
 
 def cvodes_dense_solve(A, b) -> tuple[np.ndarray, bool]:

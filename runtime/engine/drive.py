@@ -132,6 +132,16 @@ class Motor:
             return float(self._df(omega)) if lo < omega < hi else 0.0
         return -self.tau0 / (self.rpm0 * RPM)
 
+    def law(self) -> tuple[int, np.ndarray]:
+        """tau_m(Omega) in the form the direct integrators evaluate in C (``speed.Profile.law``):
+        the table's PCHIP pieces, held beyond its ends, or the line tau0 - (tau0 / Omega_0) Omega."""
+        from .speed import LAW_LINEAR, LAW_PPOLY
+
+        if self.table:
+            x, c = self._f.x, self._f.c
+            return LAW_PPOLY, np.concatenate([[len(x) - 1], x, c.T.ravel()])
+        return LAW_LINEAR, np.array([self.tau0, -self.tau0 / (self.rpm0 * RPM)])
+
     def describe(self) -> dict:
         base = {"J_m_kg_m2": self.J_m, "c_r_N_m_s": self.c_r}
         if self.table:
@@ -227,9 +237,18 @@ class DrivenModel:
 
 
 def simulate_driven(load_model, structure, p_of, x0, omega0: float, t_end: float, events, motor: Motor,
-                    points_per_rev: int = 40, rtol: float = 1e-6, progress=None) -> list[Phase]:
+                    points_per_rev: int = 40, rtol: float = 1e-6, progress=None, integrator: str | None = None) -> list[Phase]:
     """Run the phases with the speed a state driven by ``motor`` (``simulate.simulate``'s arguments;
-    ``omega0`` the starting speed, rad/s).  Each phase's ``rpm`` is the speed along it."""
+    ``omega0`` the starting speed, rad/s).  Each phase's ``rpm`` is the speed along it.  ``integrator``:
+    "cvodes-direct" (the default: ``DrivenModel``'s equations in C, ``direct.integrate_driven_phase``)
+    or "lsoda" (``DrivenModel`` called from Python)."""
+    from .simulate import resolve_integrator
+
+    integrator = resolve_integrator(integrator, driven=True)
+    if integrator != "lsoda":
+        from . import direct
+
+        direct.driver()  # SettingError now, before any phase
     events = sorted(events, key=lambda e: e.time)
     dt = grid_step(max(motor.top_rpm, omega0 / RPM), points_per_rev)
     phases: list[Phase] = []
@@ -241,13 +260,21 @@ def simulate_driven(load_model, structure, p_of, x0, omega0: float, t_end: float
         y = np.r_[x, om]
         if t1 > t0:
             atol = rtol * np.r_[state_scale(model.coordinates), OMEGA_SCALE]
-            t, ys, n_rhs, n_jac = integrate_phase(driven, p, y, t0, t1, dt, rtol, atol, progress=progress)
+            if integrator == "lsoda":
+                t, ys, n_rhs, n_jac = integrate_phase(driven, p, y, t0, t1, dt, rtol, atol, progress=progress)
+            else:
+                t, ys, n_rhs, n_jac, _ = direct.integrate_driven_phase(model, p, y, t0, t1, dt, rtol, atol, motor,
+                                                                        progress=progress)
         else:
             t, ys, n_rhs, n_jac = np.array([t0]), y[None, :], 0, 0
-        xs, oms = ys[:, :-1], ys[:, -1]
-        out = [model.outputs(xi, driven.parameters(yi, p)) for xi, yi in zip(xs, ys)]
-        load = np.array([o[0] for o in out], dtype=float).reshape(-1)
-        tips = np.array([np.atleast_1d(o[1]) for o in out], dtype=float)
+        xs, oms = np.ascontiguousarray(ys[:, :-1]), ys[:, -1]
+        if integrator == "lsoda" or len(xs) < 2:
+            out = [model.outputs(xi, driven.parameters(yi, p)) for xi, yi in zip(xs, ys)]
+            load = np.array([o[0] for o in out], dtype=float).reshape(-1)
+            tips = np.array([np.atleast_1d(o[1]) for o in out], dtype=float)
+        else:  # the outputs (bearing load, tips) do not depend on the speed: one call of the driver
+            load, tips = direct.outputs_on_grid(model, p, xs)
+            load = load.reshape(-1)
         phases.append(Phase(t0, t1, list(lost), list(model.coordinates), t, xs, load, tips, list(st.present),
                             n_rhs, n_jac, rpm=oms / RPM))
         if k < len(events):
@@ -291,7 +318,7 @@ def motor_of(cfg, spec: str | None = None, J_m: float | None = None, c_r: float 
 
 
 def run_driven(cfg, x0, rpm0: float, t_end: float, events, motor: Motor, progress: bool = False,
-               rtol: float = 1e-6, points_per_rev: int = 40) -> list[Phase]:
+               rtol: float = 1e-6, points_per_rev: int = 40, integrator: str | None = None) -> list[Phase]:
     """The phases of a run of ``cfg`` driven by ``motor`` from state ``x0`` at ``rpm0``."""
     import sys
 
@@ -306,7 +333,7 @@ def run_driven(cfg, x0, rpm0: float, t_end: float, events, motor: Motor, progres
     try:
         step = (lambda dt: bar.update(max(0.0, min(dt, bar.total - bar.n)))) if bar else None
         return simulate_driven(model_of, cfg.structure, lambda m: cfg.parameters(rpm0, m.structure.present), x0,
-                               rpm0 * RPM, t_end, events, motor, points_per_rev, rtol, step)
+                               rpm0 * RPM, t_end, events, motor, points_per_rev, rtol, step, integrator)
     finally:
         if bar:
             bar.close()

@@ -133,10 +133,10 @@ def integrate_phase(model, p, x0, t0, t1, dt, rtol=1e-8, atol=None, progress=Non
 INTEGRATORS = ("lsoda", "cvodes", "idas", "cvodes-direct", "idas-direct")
 #: The integrator of a run, with or without a speed profile: measured fastest at the same tolerances
 #: (BENCHMARKS.md, table3_integrators, transient and paper stages).  A limited-power drive (the speed a
-#: degree of freedom, ``drive.py``) runs on ``DRIVE_INTEGRATOR``; so does a profile with no law the
-#: driver evaluates.
+#: degree of freedom, ``drive.py``) runs on one of ``DRIVE_INTEGRATORS``, the first by default; a
+#: profile with no law the driver evaluates on LSODA.
 DEFAULT_INTEGRATOR = "idas-direct"
-DRIVE_INTEGRATOR = "lsoda"
+DRIVE_INTEGRATORS = ("cvodes-direct", "lsoda")
 PROFILE_INTEGRATORS = ("lsoda", "cvodes-direct", "idas-direct")
 
 
@@ -147,9 +147,9 @@ def resolve_integrator(integrator: str | None, profile=None, driven: bool = Fals
     if integrator is not None and integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {', '.join(INTEGRATORS)}, not {integrator!r}")
     if driven:
-        if integrator not in (None, DRIVE_INTEGRATOR):
-            raise ValueError(f"a limited-power drive runs on {DRIVE_INTEGRATOR} only, not on {integrator}")
-        return DRIVE_INTEGRATOR
+        if integrator not in (None, *DRIVE_INTEGRATORS):
+            raise ValueError(f"a limited-power drive runs on {' or '.join(DRIVE_INTEGRATORS)}, not on {integrator}")
+        return integrator or DRIVE_INTEGRATORS[0]
     if profile is not None:
         try:
             profile.law()

@@ -33,6 +33,8 @@ class ProfileError(SettingError):
     """A speed profile or drive that cannot be used (exit 2, one line)."""
 
 RPM = 2 * math.pi / 60.0  # rad/s per rpm
+#: The driver's law kinds (``templates/sundials_driver.c``, ``law_t``)
+LAW_PPOLY, LAW_EXP, LAW_LINEAR = 1, 2, 3
 MAX_RPM = 1e6  # far beyond any rotor of this model; a guard against a unit slip or overflow
 MAX_TABLE_BYTES = 1 << 20
 
@@ -64,10 +66,10 @@ class Profile:
         return float(np.max(np.abs(self.rpm(ts))))
 
     def law(self) -> tuple[int, np.ndarray]:
-        """The history in the form the direct integrators evaluate in C (``templates/sundials_driver.c``,
-        ``speed_t``): (1, [m, x_0 .. x_m, then c3, c2, c1, c0 of each piece]) for a piecewise cubic in
-        t - x_k held at its end values outside [x_0, x_m], or (2, [omega_0, tau]) for omega_0 e^(-t/tau);
-        rad/s.  A profile without one runs on LSODA only."""
+        """Omega(t) in the form the direct integrators evaluate in C (``templates/sundials_driver.c``,
+        ``law_t``): (LAW_PPOLY, [m, x_0 .. x_m, then c3, c2, c1, c0 of each piece]) for a piecewise cubic
+        in t - x_k held at its end values outside [x_0, x_m], or (LAW_EXP, [omega_0, tau]) for
+        omega_0 e^(-t/tau); rad/s.  A profile without one runs on LSODA only."""
         raise NotImplementedError(f"{type(self).__name__} has no law the direct integrators evaluate")
 
     def apply(self, p: np.ndarray, i_omega: int, i_omega_dot: int):
@@ -116,7 +118,7 @@ class Ramp(Profile):
     def law(self) -> tuple[int, np.ndarray]:
         # one piece from t = -1 s, so that t = 0 is inside it (the rate there is the ramp's, as omega_dot's)
         slope = self.omega_dot(0.0) if self.duration > 0 else 0.0
-        return 1, np.array([1.0, -1.0, self.duration, 0.0, 0.0, slope, self.from_rpm * RPM - slope])
+        return LAW_PPOLY, np.array([1.0, -1.0, self.duration, 0.0, 0.0, slope, self.from_rpm * RPM - slope])
 
 
 @dataclass(frozen=True)
@@ -137,7 +139,7 @@ class Coast(Profile):
         return -self.omega(t) / self.tau
 
     def law(self) -> tuple[int, np.ndarray]:
-        return 2, np.array([self.from_rpm * RPM, self.tau])
+        return LAW_EXP, np.array([self.from_rpm * RPM, self.tau])
 
 
 class Table(Profile):
@@ -169,7 +171,7 @@ class Table(Profile):
 
     def law(self) -> tuple[int, np.ndarray]:
         x, c = self._f.x, self._f.c  # PPoly: c[:, k] the cubic's coefficients in t - x[k], highest first
-        return 1, np.concatenate([[len(x) - 1], x, c.T.ravel()])
+        return LAW_PPOLY, np.concatenate([[len(x) - 1], x, c.T.ravel()])
 
     def __repr__(self) -> str:
         return f"Table({self.source!r}, {len(self.t)} points)"

@@ -317,81 +317,130 @@ static int all_finite(const double *v, ci n) {
   return 1;
 }
 
-/* A prescribed speed history Omega(t) (the caller's ``speed`` array, NULL for a constant speed):
- *   [kind, i_omega, i_omega_dot, ...] with kind SPEED_PPOLY: [m, x_0 .. x_m, c_k3, c_k2, c_k1, c_k0 for
- *   each piece k] (Omega = c_k3 s^3 + c_k2 s^2 + c_k1 s + c_k0, s = t - x_k, on [x_k, x_k+1]; held at
- *   its end values, with rate 0, outside [x_0, x_m]), or kind SPEED_EXP: [omega_0, tau] (Omega =
- *   omega_0 exp(-t / tau) for t >= 0).  Omega and its rate are written into p at each t. */
-#define SPEED_PPOLY 1
-#define SPEED_EXP 2
+/* A scalar law v(s) and its derivative, from an array [kind, ...]:
+ *   LAW_PPOLY:  [m, x_0 .. x_m, c_k3, c_k2, c_k1, c_k0 for each piece k]: v = c_k3 u^3 + c_k2 u^2 + c_k1 u
+ *               + c_k0, u = s - x_k, on [x_k, x_k+1]; held at its end values, derivative 0, for s <= x_0
+ *               and s >= x_m;
+ *   LAW_EXP:    [a, b]: v = a exp(-max(s, 0) / b), b > 0;
+ *   LAW_LINEAR: [a, b]: v = a + b s. */
+#define LAW_PPOLY 1
+#define LAW_EXP 2
+#define LAW_LINEAR 3
 typedef struct {
-  int kind, i_omega, i_omega_dot, m;
+  int kind, m;
   const double *x, *c;
-  double omega0, tau;
+  double a, b;
+} law_t;
+
+static int law_init(law_t *v, const double *a) {
+  memset(v, 0, sizeof *v);
+  v->kind = (int)a[0];
+  if (v->kind == LAW_PPOLY) {
+    v->m = (int)a[1];
+    v->x = a + 2;
+    v->c = a + 2 + v->m + 1;
+    return v->m >= 1 ? 0 : -1;
+  }
+  v->a = a[1];
+  v->b = a[2];
+  return v->kind == LAW_LINEAR || (v->kind == LAW_EXP && v->b > 0) ? 0 : -1;
+}
+
+static void law_eval(const law_t *v, double s, double *value, double *rate) {
+  if (v->kind == LAW_LINEAR) {
+    *value = v->a + v->b * s;
+    *rate = v->b;
+    return;
+  }
+  if (v->kind == LAW_EXP) {
+    *value = v->a * exp(-(s > 0.0 ? s : 0.0) / v->b);
+    *rate = -*value / v->b;
+    return;
+  }
+  const double *x = v->x;
+  int m = v->m;
+  if (s <= x[0] || s >= x[m]) { /* held: the value at the nearer end */
+    int k = s <= x[0] ? 0 : m - 1;
+    const double *c = v->c + 4 * k;
+    double u = s <= x[0] ? 0.0 : x[m] - x[m - 1];
+    *value = ((c[0] * u + c[1]) * u + c[2]) * u + c[3];
+    *rate = 0.0;
+    return;
+  }
+  int lo = 0, hi = m; /* x[lo] <= s < x[hi] */
+  while (hi - lo > 1) {
+    int mid = (lo + hi) / 2;
+    if (x[mid] <= s) lo = mid; else hi = mid;
+  }
+  const double *c = v->c + 4 * lo;
+  double u = s - x[lo];
+  *value = ((c[0] * u + c[1]) * u + c[2]) * u + c[3];
+  *rate = (3.0 * c[0] * u + 2.0 * c[1]) * u + c[2];
+}
+
+/* A prescribed speed history (the caller's ``speed`` array, NULL for a constant speed):
+ * [i_omega, i_omega_dot, law of t]; Omega(t) and its rate are written into p at each t. */
+typedef struct {
+  int on, i_omega, i_omega_dot;
+  law_t law;
 } speed_t;
+
+static int index_ok(double i, ci n) { return i >= 0 && i < (double)n && i == (double)(ci)i; }
 
 static int speed_init(speed_t *v, const double *a, ci n_p) {
   memset(v, 0, sizeof *v);
   if (!a) return 0;
-  v->kind = (int)a[0];
-  v->i_omega = (int)a[1];
-  v->i_omega_dot = (int)a[2];
-  if (v->i_omega < 0 || v->i_omega >= n_p || v->i_omega_dot < 0 || v->i_omega_dot >= n_p) return -1;
-  if (v->kind == SPEED_PPOLY) {
-    v->m = (int)a[3];
-    v->x = a + 4;
-    v->c = a + 4 + v->m + 1;
-    return v->m >= 1 ? 0 : -1;
-  }
-  if (v->kind == SPEED_EXP) {
-    v->omega0 = a[3];
-    v->tau = a[4];
-    return v->tau > 0 ? 0 : -1;
-  }
-  return -1;
+  if (!index_ok(a[0], n_p) || !index_ok(a[1], n_p)) return -1;
+  v->on = 1;
+  v->i_omega = (int)a[0];
+  v->i_omega_dot = (int)a[1];
+  return law_init(&v->law, a + 2);
 }
 
 /* p[i_omega], p[i_omega_dot] := Omega(t), Omega'(t) */
 static void speed_at(const speed_t *v, double t, double *p) {
-  if (!v->kind) return;
-  double w, wd;
-  if (v->kind == SPEED_EXP) {
-    double tt = t > 0.0 ? t : 0.0;
-    w = v->omega0 * exp(-tt / v->tau);
-    wd = -w / v->tau;
-  } else {
-    const double *x = v->x;
-    int m = v->m, k;
-    if (t <= x[0] || t >= x[m]) { /* held: the value at the nearer end */
-      k = t <= x[0] ? 0 : m - 1;
-      const double *c = v->c + 4 * k;
-      double s = t <= x[0] ? 0.0 : x[m] - x[m - 1];
-      w = ((c[0] * s + c[1]) * s + c[2]) * s + c[3];
-      wd = 0.0;
-    } else {
-      int lo = 0, hi = m; /* x[lo] <= t < x[hi] */
-      while (hi - lo > 1) { int mid = (lo + hi) / 2; if (x[mid] <= t) lo = mid; else hi = mid; }
-      k = lo;
-      const double *c = v->c + 4 * k;
-      double s = t - x[k];
-      w = ((c[0] * s + c[1]) * s + c[2]) * s + c[3];
-      wd = (3.0 * c[0] * s + 2.0 * c[1]) * s + c[2];
-    }
-  }
-  p[v->i_omega] = w;
-  p[v->i_omega_dot] = wd;
+  if (v->on) law_eval(&v->law, t, p + v->i_omega, p + v->i_omega_dot);
 }
 
-/* The law at each of the n times t: omega, omega_dot (for tests); 0, or -1 for a bad law */
-int ab_speed_at(const double *speed, int n, const double *t, double *omega, double *omega_dot) {
-  speed_t v;
-  double p[2] = {0.0, 0.0};
-  if (!speed || speed_init(&v, speed, 2) || !v.kind) return -1;
-  for (int i = 0; i < n; i++) {
-    speed_at(&v, t[i], p);
-    omega[i] = p[v.i_omega];
-    omega_dot[i] = p[v.i_omega_dot];
-  }
+/* A limited-power drive (drive.py, DrivenModel): the speed is one more state, y = [x; Omega], with
+ *   J_m Omega' = tau_m(Omega) - c_r Omega + k_t phi + c_t phi_d,
+ * from the caller's ``drive`` array [J_m, c_r, i_k_t, i_c_t (in p), i_phi (in q), i_omega, i_omega_dot,
+ * law of tau_m(Omega)]; Omega and Omega' are written into p from y. */
+typedef struct {
+  int on, i_kt, i_ct, i_phi, i_omega, i_omega_dot;
+  double J_m, c_r;
+  law_t torque;
+  double *f0, *f1, *f2; /* n each: the Jacobian's differences */
+} drive_t;
+
+static int drive_init(drive_t *v, const double *a, ci n_p, ci nq) {
+  memset(v, 0, sizeof *v);
+  if (!a) return 0;
+  if (!(a[0] > 0) || !(a[1] >= 0) || !index_ok(a[2], n_p) || !index_ok(a[3], n_p) || !index_ok(a[4], nq) ||
+      !index_ok(a[5], n_p) || !index_ok(a[6], n_p))
+    return -1;
+  v->on = 1;
+  v->J_m = a[0];
+  v->c_r = a[1];
+  v->i_kt = (int)a[2];
+  v->i_ct = (int)a[3];
+  v->i_phi = (int)a[4];
+  v->i_omega = (int)a[5];
+  v->i_omega_dot = (int)a[6];
+  v->f0 = malloc((size_t)(4 * nq) * sizeof(double));
+  v->f1 = malloc((size_t)(4 * nq) * sizeof(double));
+  v->f2 = malloc((size_t)(4 * nq) * sizeof(double));
+  if (!v->f0 || !v->f1 || !v->f2) return -1;
+  return law_init(&v->torque, a + 7);
+}
+
+static void drive_free(drive_t *v) { free(v->f0); free(v->f1); free(v->f2); }
+
+/* A law (LAW_*) at each of the n points s: its values and derivatives (for tests); 0, or -1 for a bad law */
+int ab_law_at(const double *law, int n, const double *s, double *value, double *rate) {
+  law_t v;
+  if (!law || law_init(&v, law)) return -1;
+  for (int i = 0; i < n; i++) law_eval(&v, s[i], value + i, rate + i);
   return 0;
 }
 
@@ -400,6 +449,7 @@ typedef struct {
   ci nq;              /* N */
   double *p;          /* the caller's p, copied: the speed law rewrites Omega and its rate at each t */
   speed_t speed;
+  drive_t drive;      /* CVODES: y = [x; Omega] when on */
   ab_fun f, jac;      /* CVODES: rhs, rhs_jacobian */
   ci *run_ptr, *run_row, *run_len, *run_at; /* CVODES sensitivities: df/dx's columns as runs of rows */
   double *jac_at;     /* CVODES: the y whose df/dx jac holds (n), when jac_valid */
@@ -450,20 +500,76 @@ static int first_stop(int n_stops, const double *stops, double t0) {
 
 /* ---- CVODES ------------------------------------------------------------------------------ */
 
+/* The drive's Omega' at y = [x; Omega] (and d Omega' / d Omega into *slope), written into p with Omega */
+static double drive_at(ab_data *d, const double *y, double *slope) {
+  const drive_t *v = &d->drive;
+  double om = y[d->n], tau, dtau;
+  law_eval(&v->torque, om, &tau, &dtau);
+  double rate = (tau - v->c_r * om + d->p[v->i_kt] * y[v->i_phi] + d->p[v->i_ct] * y[d->nq + v->i_phi]) / v->J_m;
+  if (slope) *slope = (dtau - v->c_r) / v->J_m;
+  d->p[v->i_omega] = om;
+  d->p[v->i_omega_dot] = rate;
+  return rate;
+}
+
+/* f(x, p) into out (n) */
+static int rhs_into(ab_data *d, const double *x, double *out) {
+  d->f.arg[0] = x;
+  d->f.arg[1] = d->p;
+  d->f.res[0] = out;
+  return fun_call(&d->f);
+}
+
 static int cv_rhs(sunrealtype t, N_Vector y, N_Vector ydot, void *user) {
   ab_data *d = user;
+  double *yv = N_VGetArrayPointer(y), *out = N_VGetArrayPointer(ydot);
   speed_at(&d->speed, t, d->p);
-  d->f.arg[0] = N_VGetArrayPointer(y);
-  d->f.arg[1] = d->p;
-  d->f.res[0] = N_VGetArrayPointer(ydot);
-  if (fun_call(&d->f)) return -1;
-  return all_finite(N_VGetArrayPointer(ydot), d->n) ? 0 : 1; /* recoverable: CVODES retries smaller */
+  if (d->drive.on) out[d->n] = drive_at(d, yv, NULL);
+  if (rhs_into(d, yv, out)) return -1;
+  return all_finite(out, d->n + d->drive.on) ? 0 : 1; /* recoverable: CVODES retries smaller */
+}
+
+/* The driven Jacobian (n + 1)^2 (DrivenModel.rhs_jacobian): df/dx exact, d/dOmega_dot exact (f is
+ * affine in it), d/dOmega by central differences, with Omega' 's own dependence on phi, phi_d, Omega. */
+static int cv_jac_driven(ab_data *d, const double *y, double *a) {
+  drive_t *v = &d->drive;
+  ci n = d->n, ld = n + 1;
+  double slope, rate = drive_at(d, y, &slope), om = y[n];
+  d->jac.arg[0] = y;
+  d->jac.arg[1] = d->p;
+  if (fun_call(&d->jac) || rhs_into(d, y, v->f0)) return -1;
+  memset(a, 0, (size_t)(ld * ld) * sizeof(double));
+  for (ci j = 0; j < n; j++)
+    for (ci k = d->jac.colind[0][j]; k < d->jac.colind[0][j + 1]; k++) a[d->jac.row[0][k] + j * ld] = d->jac.val[0][k];
+  d->p[v->i_omega_dot] = rate + 1.0;
+  if (rhs_into(d, y, v->f1)) return -1; /* f1 - f0 = df/dOmega_dot */
+  double h = 1e-6 * (fabs(om) > 1.0 ? fabs(om) : 1.0);
+  d->p[v->i_omega_dot] = rate;
+  d->p[v->i_omega] = om + h;
+  if (rhs_into(d, y, v->f2)) return -1;
+  d->p[v->i_omega] = om - h;
+  double *fm = a + n * ld; /* column n as scratch for f(Omega - h) */
+  if (rhs_into(d, y, fm)) return -1;
+  d->p[v->i_omega] = om;
+  double dk = d->p[v->i_kt] / v->J_m, dc = d->p[v->i_ct] / v->J_m; /* d Omega' / d phi, d phi_d */
+  ci jp = v->i_phi, jd = d->nq + v->i_phi;
+  for (ci i = 0; i < n; i++) {
+    double dod = v->f1[i] - v->f0[i];
+    double dom = (v->f2[i] - fm[i]) / (2.0 * h);
+    a[i + jp * ld] += dod * dk;
+    a[i + jd * ld] += dod * dc;
+    fm[i] = dom + dod * slope;
+  }
+  a[n + jp * ld] = dk;
+  a[n + jd * ld] = dc;
+  a[n + n * ld] = slope;
+  return all_finite(a, ld * ld) ? 0 : 1;
 }
 
 /* df/dx at y into d->jac, evaluated only for a y other than the last one (the sensitivities' staggered
  * corrector asks at the same y in each of its iterations; cv_jac and cv_sens share the one cache) */
 static int jacobian_at(ab_data *d, double t, const double *y) {
-  if (d->jac_valid && (!d->speed.kind || d->jac_t == t) && !memcmp(d->jac_at, y, (size_t)d->n * sizeof(double)))
+  if (d->jac_valid && (!d->speed.on || d->jac_t == t) && !memcmp(d->jac_at, y, (size_t)d->n * sizeof(double)))
     return 0;
   d->jac_valid = 0;
   speed_at(&d->speed, t, d->p);
@@ -480,6 +586,10 @@ static int cv_jac(sunrealtype t, N_Vector y, N_Vector fy, SUNMatrix J, void *use
                   N_Vector t3) {
   ab_data *d = user;
   (void)fy; (void)t1; (void)t2; (void)t3;
+  if (d->drive.on) {
+    speed_at(&d->speed, t, d->p);
+    return cv_jac_driven(d, N_VGetArrayPointer(y), SUNDenseMatrix_Data(J));
+  }
   if (jacobian_at(d, t, N_VGetArrayPointer(y))) return -1;
   double *a = SUNDenseMatrix_Data(J);
   ci n = d->n;
@@ -541,7 +651,7 @@ static int cv_sens(int ns, sunrealtype t, N_Vector y, N_Vector ydot, N_Vector *y
 
 /* stats: [t reached, steps, f evaluations, Jacobians, linear setups, error-test failures,
  *         nonlinear iterations, nonlinear convergence failures, sensitivity f evaluations] */
-int ab_cvodes(int n, int n_p, const double *p, const double *speed, int n_stops, const double *stops, void *f,
+int ab_cvodes(int n, int n_p, const double *p, const double *speed, const double *drive, int n_stops, const double *stops, void *f,
               void *f_work, void *f_sp, void *jac, void *jac_work, void *jac_sp,
               double t0, int n_grid, const double *grid, const double *x0, double rtol, const double *atol,
               int adams, int max_order, long max_steps, double max_step, int n_sens, int sens_in_error_test, const double *s0,
@@ -554,25 +664,29 @@ int ab_cvodes(int n, int n_p, const double *p, const double *speed, int n_stops,
   if (msg_len > 0) msg[0] = '\0';
   stats[0] = t0;
   int flag = -1000;
+  ci ny = n; /* the integrator's state: x, or y = [x; Omega] with a drive */
   SUNContext ctx = NULL;
   N_Vector y = NULL, tol = NULL, *yS = NULL, *tolS = NULL;
   SUNMatrix A = NULL;
   SUNLinearSolver LS = NULL;
   SUNNonlinearSolver NLS = NULL, NLS_sens = NULL;
   void *mem = NULL;
-  if (n <= 0 || n_grid < 1 || params_init(&d, p, n_p, speed) || fun_init(&d.f, f, f_work, f_sp, 1) ||
+  d.nq = n / 2;
+  if (n <= 0 || n_grid < 1 || params_init(&d, p, n_p, speed) || drive_init(&d.drive, drive, n_p, d.nq) ||
+      (drive && (speed || n_sens > 0 || adams)) || fun_init(&d.f, f, f_work, f_sp, 1) ||
       !dense_vector(&d.f, 0, n) ||
       fun_init(&d.jac, jac, jac_work, jac_sp, 1) || d.jac.nrow[0] != n || d.jac.ncol[0] != n ||
       !(d.jac_at = malloc((size_t)n * sizeof(double)))) {
     if (msg_len > 0) snprintf(msg, msg_len, "bad arguments (sizes or functions)");
     goto done;
   }
+  ny = n + d.drive.on;
   if (context_new(&ctx, &d)) goto done;
-  y = new_vector(n, ctx);
-  tol = new_vector(n, ctx);
+  y = new_vector(ny, ctx);
+  tol = new_vector(ny, ctx);
   if (!y || !tol) goto done;
-  memcpy(N_VGetArrayPointer(y), x0, (size_t)n * sizeof(double));
-  memcpy(N_VGetArrayPointer(tol), atol, (size_t)n * sizeof(double));
+  memcpy(N_VGetArrayPointer(y), x0, (size_t)ny * sizeof(double));
+  memcpy(N_VGetArrayPointer(tol), atol, (size_t)ny * sizeof(double));
   mem = CVodeCreate(adams ? CV_ADAMS : CV_BDF, ctx);
   if (!mem) goto done;
   if ((flag = CVodeInit(mem, cv_rhs, t0, y)) ||
@@ -585,8 +699,8 @@ int ab_cvodes(int n, int n_p, const double *p, const double *speed, int n_stops,
     NLS = SUNNonlinSol_FixedPoint(y, 0, ctx);
     if (!NLS || (flag = CVodeSetNonlinearSolver(mem, NLS))) goto done;
   } else { /* BDF with Newton on the compiled Jacobian, dense LU */
-    A = SUNDenseMatrix(n, n, ctx);
-    LS = A ? dense_new(n, ctx) : NULL;
+    A = SUNDenseMatrix(ny, ny, ctx);
+    LS = A ? dense_new(ny, ctx) : NULL;
     if (!LS || (flag = CVodeSetLinearSolver(mem, LS, A)) || (flag = CVodeSetJacFn(mem, cv_jac))) goto done;
   }
   if (n_sens > 0) {
@@ -621,7 +735,7 @@ int ab_cvodes(int n, int n_p, const double *p, const double *speed, int n_stops,
     flag = t < grid[k] ? CVode(mem, grid[k], y, &t, CV_NORMAL) : 0; /* a grid point on a break: reached */
     stats[0] = t;
     if (flag < 0) goto done;
-    memcpy(x_out + (size_t)k * n, N_VGetArrayPointer(y), (size_t)n * sizeof(double));
+    memcpy(x_out + (size_t)k * ny, N_VGetArrayPointer(y), (size_t)ny * sizeof(double));
     if ((flag = tick((progress_t)progress, &last, t))) goto done;
   }
   if (n_sens > 0) {
@@ -659,6 +773,7 @@ done:
   fun_free(&d.f);
   fun_free(&d.jac);
   free(d.run_ptr); free(d.run_row); free(d.run_len); free(d.run_at); free(d.jac_at); free(d.p);
+  drive_free(&d.drive);
   return flag;
 }
 
