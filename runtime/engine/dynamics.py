@@ -92,6 +92,9 @@ FLOW_OPTIONS = {"max_order": 5}
 #: next to the Hopf point a spurious multiplier pair (130, 279; LSODA 0.99989, 0.99959), and with it
 #: its trivial multiplier is still the less accurate (4e-7 against 4e-8 on the stable orbit).
 SHOOTING_METHOD = "lsoda"
+#: How a plain flow (no tangents: settling, orbit points, basins) integrates where it can: CVODES in C,
+#: at the same tolerances as LSODA and measured faster (BENCHMARKS.md, region2).
+FLOW_METHOD = "direct"
 
 
 def method_for(vf: VectorField, wanted: str | None = None) -> str:
@@ -105,13 +108,14 @@ def method_for(vf: VectorField, wanted: str | None = None) -> str:
     return "direct" if direct.available() else "lsoda"
 
 
-def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None, method: str = "lsoda",
+def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None, method: str | None = None,
          tangents_in_error_test: bool = False):
     """Integrate over the grid ``t`` (t[0] is the start).
 
     Returns (x (len(t), n), V (n, k) at t[-1] or None).  ``tangents`` (n, k) are the
     initial tangent vectors, each of the state's magnitudes (``diag(scale)`` gives the
-    state-transition matrix times diag(scale)).  ``method``: "lsoda" (scipy; the tangents as an
+    state-transition matrix times diag(scale)).  ``method``: None (``FLOW_METHOD`` without tangents
+    where it can run, ``method_for``; with tangents, shooting's ``SHOOTING_METHOD``), "lsoda" (scipy; the tangents as an
     augmented system, in the error test) or "direct" (``method_for``: CVODES in C, BDF up to
     order 5, the tangents as forward sensitivities left out of the error test, so that x is the
     same with or without them, unless ``tangents_in_error_test``; the same tolerances).  Out of the
@@ -119,6 +123,8 @@ def flow(vf: VectorField, x0, t, tangents=None, rtol: float = 1e-9, atol=None, m
     for them in lightly damped modes that x does not excite (``shoot`` therefore takes the multipliers
     from a run with them in it).
     """
+    if method is None:
+        method = method_for(vf, FLOW_METHOD if tangents is None else SHOOTING_METHOD)
     if method not in ("lsoda", "direct") or (method == "direct" and vf.compiled is None):
         raise ValueError(f"flow: method must be 'lsoda', or 'direct' on a compiled model's field, not {method!r}")
     x0 = np.asarray(x0, float)
