@@ -53,6 +53,10 @@ which differ from the rule's by ~1e-13 relative.  Per blade at 5 modes (inertia 
 residual_jacobian 417 -> 330 (its blade inertia part is unchanged), rhs_jacobian 2.49 -> 2.25 ms (mostly
 M^-1 dE/dx); 8 x 5 rhs 33.7 -> 16.5 us; 8 x 3 rhs 4.1 -> 3.0 us, dynamic_residual 3.9 -> 2.7 us.
 
+Every number baked into the emitted drag (the table's entries, the nodes, weights and node values of the
+rule) comes from ``modes``, computed in mpmath and rounded once to a float, and is combined here only by
+single IEEE operations on Python floats: the emitted constants are the same bits on every CPU.
+
 The values equal the symbolic derivation's to rounding (a test checks 1e-12 relative, 1-3 modes;
 the Gauss rule against the table at 3-5 modes); the symbolic path stays selectable
 (``emit.component_functions(..., symbolic_drag=True)``), and each scheme through ``rule``.
@@ -215,9 +219,10 @@ def jacobians(n_modes: int, q, qd, p_global, p_blade, rule="auto") -> tuple[ca.S
 @lru_cache(maxsize=None)
 def node_values(n_modes: int, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(xi, w, phi, S): the ``order``-point Gauss-Legendre rule on the unit blade, phi[m, j] = phi_j(xi_m)
-    and S[m, j, l] = S_hat_jl(xi_m) (symmetric in j, l)."""
+    and S[m, j, l] = S_hat_jl(xi_m) (symmetric in j, l).  Each value computed in mpmath and rounded
+    once (``modes``): the same bits on every CPU."""
     xi, w = modes.gauss_legendre(order)
-    phi = np.array([modes.shape(j, xi) for j in range(1, n_modes + 1)]).T.reshape(order, n_modes)
+    phi = np.array([modes.shape_at_nodes(j, order) for j in range(1, n_modes + 1)]).T.reshape(order, n_modes)
     S = np.empty((order, n_modes, n_modes))
     for j in range(n_modes):
         for l in range(j, n_modes):
@@ -296,7 +301,7 @@ def _gauss(n_modes: int, q, qd, p_global, p_blade, order: int, jacobian: bool):
             for j in range(n):
                 Bj[j][i] = Bj[j][i] + phi_m[j] * hz[i]
                 if j <= i:
-                    F[j][i] = F[j][i] + float(PHI[m, j] * PHI[m, i]) * h_m
+                    F[j][i] = F[j][i] + (float(PHI[m, j]) * float(PHI[m, i])) * h_m
     scale = -c_d * L
     if not jacobian:
         return ca.vertcat(*[scale * x for x in [-sn * U, cp * U, T] + P])

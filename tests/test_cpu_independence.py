@@ -4,7 +4,7 @@ kernels and thread count, and glibc's libm variants do not reach the emitted cod
 Each variant re-emits the committed models (``write.regenerate_committed``, the path of
 ``autobal generate --committed``) in a subprocess of its own environment, into a temporary
 directory; all variants must give the same bytes, and those must be the committed ``generated/``.
-The variants run in parallel (about 15 s on 2 cores)."""
+The variants run in parallel subprocesses (about 25 s on 2 cores)."""
 
 from __future__ import annotations
 
