@@ -33,7 +33,8 @@ def test_wheel_metadata(wheel):
     with zipfile.ZipFile(wheel) as z:
         meta = next(z.read(n).decode() for n in z.namelist() if n.endswith(".dist-info/METADATA"))
         names = z.namelist()
-    assert "Requires-Python: >=3.11" in meta
+    assert "Requires-Python: >=3.12" in meta  # sundials4py's wheels
+    assert "Requires-Dist: sundials4py==7.9.0" in meta  # SUNDIALS from PyPI, pinned (docs/integrators.md)
     dask = [line for line in meta.splitlines() if line.startswith("Requires-Dist: dask")]
     assert dask and all('extra == "dask"' in line for line in dask)  # only with the [dask] extra
     assert any(n.startswith("autobal/runtime/studies/templates/") for n in names)

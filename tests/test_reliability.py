@@ -868,7 +868,7 @@ def test_cli_simulate_integration_failure_exits_3(monkeypatch, capsys, tmp_path)
 
     monkeypatch.setattr(scipy.integrate, "odeint", starved)  # simulate imports it where LSODA runs
     rc, out, err = _cli(capsys, ["simulate", "--rpm", "15000", "--t-end", "0.01", "--out", str(tmp_path / "o"),
-                                 "--json"])
+                                 "--json", "--integrator", "lsoda"])
     check_contract(rc, out, err, json_mode=True)
     assert rc == 3
     obj = json.loads(out)

@@ -309,12 +309,13 @@ def _phase_loads(phases) -> list[list[float]]:
 
 #: Table 3's runs by integrator: (key, integrator, options)
 TABLE3_RUNS = (("lsoda", "lsoda", None), ("cvodes", "cvodes", None), ("cvodes-direct", "cvodes-direct", None),
-               ("idas-direct", "idas-direct", None), ("idas-direct-full", "idas-direct", {"newton": "full"}))
+               ("idas-direct", "idas-direct", None), ("idas-direct-dense", "idas-direct", {"newton": "dense"}))
 
 
 def table3_integrators(repeats: int = 2, members: int = 5, rtol: float = 1e-6, reference_rtol: float = 1e-9) -> dict:
     """Table 3 (3.5 s at 15000 rpm, blades 3 and 4 lost at 0.5 s and 2.0 s, with AB), in-process, by
-    integrator (``TABLE3_RUNS``; LSODA on the compiled f and Jacobian is today's path), and once CVODES
+    integrator (``TABLE3_RUNS``; LSODA on the compiled f and Jacobian is what a user ran before the direct
+    integrators became the default), and once CVODES
     on the CasADi-VM functions.
 
     The run is sensitive to its start: 1e-13 relative on x0 decides whether the balls have settled by
@@ -643,6 +644,43 @@ def startup_times(repeats: int = 11) -> dict:
     return res
 
 
+def paper_stages() -> dict:
+    """``autobal paper`` as a newcomer runs it (``make run``): a fresh process, an empty cache (the
+    committed models compiled, the SUNDIALS driver built), one BLAS thread; its whole wall time and
+    the stages' seconds (``timings.json``), and the same again with the cache it left (warm)."""
+    import tempfile
+
+    exe = str(Path(sys.executable).with_name("autobal"))
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, AUTOBAL_CACHE_DIR=str(Path(tmp) / "cache"), OPENBLAS_NUM_THREADS="1")
+        for label in ("cold", "warm"):
+            d = Path(tmp) / label
+            t = time.perf_counter()
+            run = subprocess.run([exe, "paper", "--out", str(d)], capture_output=True, text=True, env=env, timeout=3600)
+            wall = time.perf_counter() - t
+            if run.returncode != 0:
+                raise RuntimeError(run.stderr[-3000:])
+            out[label] = {"wall": wall, **json.loads((d / "timings.json").read_text())}
+            print(f"  paper ({label} cache): {wall:.0f} s", file=sys.stderr)
+    return out
+
+
+def render_paper(g: dict) -> list[str]:
+    rows = ["## `autobal paper` (what `make run` runs after the install)", "",
+            "A fresh process each, one BLAS thread; cold: an empty cache (the three committed models and three "
+            "more compiled, the SUNDIALS driver built), warm: the cache the cold run left. The studies run as "
+            "independent tasks on the process pool (one worker per core), each serial inside; a task's seconds are "
+            "its own wall time in its worker.", "",
+            "| stage | cold (s) | warm (s) |", "|---|---|---|"]
+    cold, warm = g["cold"]["seconds"], g["warm"]["seconds"]
+    rows += [f"| {k} | {cold[k]:.1f} | {warm.get(k, float('nan')):.1f} |" for k in cold]
+    rows += [f"| whole process | {g['cold']['wall']:.1f} | {g['warm']['wall']:.1f} |", "",
+             f"The tasks add up to {sum(v for k, v in cold.items() if k not in ('models', 'studies (wall)', 'report', 'total')):.0f} s "
+             f"of work; on the pool they took {cold['studies (wall)']:.0f} s of wall time (cold).", ""]
+    return rows
+
+
 def _timing_table(what: str, unit: str, rows) -> list[str]:
     """A two-column Markdown table of (label, stats) rows, timings as min / median / max seconds."""
     return [f"| {what} | {unit} |", "|---|---|"] + [f"| {label} | {_s(st)} |" for label, st in rows]
@@ -800,10 +838,10 @@ def render(r: dict) -> str:
     if "table3_integrators" in r:
         t = r["table3_integrators"]
         med = {k: v["median"] for k, v in t["wall"].items()}
-        labels = {"lsoda": "LSODA, compiled f and Jacobian (today's path)", "cvodes": "CVODES via CasADi, compiled f and Jacobian",
+        labels = {"lsoda": "LSODA, compiled f and Jacobian (the default until 2026-12-22)", "cvodes": "CVODES via CasADi, compiled f and Jacobian",
                   "cvodes-direct": "CVODES from C (direct.py), dense LU of the N x N reduction",
-                  "idas-direct": "IDAS from C (direct.py), residual form, block-arrow Newton solves",
-                  "idas-direct-full": "IDAS from C, KLU on the 2N x 2N Newton matrix (the earlier solve; the new vector kernels)"}
+                  "idas-direct": "IDAS from C (direct.py), residual form, block-arrow Newton solves (the default)",
+                  "idas-direct-dense": "IDAS from C, residual form, one dense LU of the N x N K"}
         labels = {k: v for k, v in labels.items() if k in t["counts"]}
 
         def span(L, phase, i):  # min-max over the members
@@ -940,6 +978,8 @@ def render(r: dict) -> str:
     if "design" in r:
 
         out += render_design(r["design"], _s)
+    if "paper" in r:
+        out += render_paper(r["paper"])
     return "\n".join(out)
 
 
@@ -948,7 +988,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="BENCHMARKS.md")
     ap.add_argument("--quick", action="store_true", help="fewer repeats and sizes")
     ap.add_argument("--only", nargs="*", help="sections: startup derive generate eval exactf table3 table3_integrators "
-                    "transient sweep fixed scale steps region2 design; the "
+                    "transient sweep fixed scale steps region2 design paper; the "
                     "others are kept from the existing BENCHMARKS.json")
     ap.add_argument("--render-only", action="store_true", help="rewrite the .md from the existing .json")
     args = ap.parse_args(argv)
@@ -959,7 +999,7 @@ def main(argv=None) -> int:
         atomic_write(Path(args.out), render(r) + "\n")
         return 0
     sections = args.only or ["startup", "derive", "generate", "eval", "exactf", "table3", "table3_integrators", "transient",
-                             "sweep", "fixed", "scale", "steps", "region2", "design"]
+                             "sweep", "fixed", "scale", "steps", "region2", "design", "paper"]
     rep = 2 if args.quick else 3
     r = {"machine": machine()}
     previous = Path(args.out).with_suffix(".json")
@@ -984,6 +1024,7 @@ def main(argv=None) -> int:
         "steps": lambda: step_costs(repeats=2 if args.quick else 3),
         "region2": lambda: region2_timings(2 if args.quick else 3),
         "design": lambda: design_timings(2 if args.quick else 3),
+        "paper": paper_stages,
     }
     from ...files import atomic_write
 

@@ -104,44 +104,35 @@ def clear_previous_report(out: Path) -> None:
         (Path(out) / name).unlink(missing_ok=True)
 
 
-def run_paper(out: Path, fine: bool = False, executor: str = "process", progress: bool = True) -> dict:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    clear_previous_report(out)
-    g = Grids.fine() if fine else Grids.coarse()
-    cfg = paper_config()
-    one = cfg.replace(blades__missing=[3])
-    one_no = analysis.no_ab(one)
-    undamaged_no = analysis.no_ab(cfg)
-    stages = ["models", "Campbell", "sweeps", "drag studies", "c_b* maps", "regions I", "simulations", "region II",
-              "varying speed", "design", "appendix", "report"]
-    bar = None
-    if progress:
-        from tqdm import tqdm
+@dataclass(frozen=True)
+class _Setup:
+    """What every task of the report derives its configurations from."""
 
-        bar = tqdm(total=len(stages), desc="paper", file=sys.stderr, unit="stage")
-    t_start = time.perf_counter()
-    timings = {}
+    out: Path
+    fine: bool
 
-    def stage(name):
-        if bar:
-            bar.set_postfix_str(name)
-        timings[name] = time.perf_counter()
+    @property
+    def grids(self) -> Grids:
+        return Grids.fine() if self.fine else Grids.coarse()
 
-    def done(name):
-        timings[name] = time.perf_counter() - timings[name]
-        if bar:
-            bar.update()
+    @property
+    def cfg(self) -> Config:
+        return paper_config()
 
+    @property
+    def one(self) -> Config:
+        return self.cfg.replace(blades__missing=[3])
+
+    @property
+    def one_no(self) -> Config:
+        return analysis.no_ab(self.one)
+
+
+def _task_sweeps(s: _Setup) -> dict:
+    """Campbell (Fig. 6) and the sweeps with and without AB (Figs. 7-10), the branches of Fig. 8."""
+    g, out, one, one_no = s.grids, s.out, s.one, s.one_no
+    undamaged_no = analysis.no_ab(s.cfg)
     figs = {}
-    # -- models ---------------------------------------------------------------------------------
-    stage("models")
-    for c in (one, one_no, undamaged_no, cfg, analysis.no_ab(cfg.replace(blades__missing=[3, 4])),
-              cfg.replace(blades__missing=[3, 4])):
-        analysis.model_of(c.structure)
-    done("models")
-    # -- Campbell -------------------------------------------------------------------------------
-    stage("Campbell")
     camp_u = experiments.campbell(undamaged_no, g.campbell)
     camp_l = experiments.campbell(one_no, g.campbell)
     ranges_u = experiments.unstable_ranges(camp_u["rpm"], camp_u["stable"])
@@ -152,11 +143,8 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
     campbell_crossings = {"undamaged": [c["rpm"] for c in whirl_u["crossings"]],
                           "blade 3 missing": [c["rpm"] for c in whirl_l["crossings"]]}
     f0 = float(camp_u["freq"][0].min())
-    done("Campbell")
-    # -- sweeps (Figs. 7-10) ----------------------------------------------------------------------
-    stage("sweeps")
-    pts_no = analysis.sweep(one_no, g.sweep, executor=executor)
-    pts_ab = analysis.sweep(one, g.sweep, executor=executor)
+    pts_no = analysis.sweep(one_no, g.sweep, executor="serial")
+    pts_ab = analysis.sweep(one, g.sweep, executor="serial")
     tab_no, tab_ab = experiments.branch_table(pts_no), experiments.branch_table(pts_ab)
     best = experiments.stable_fixed_point(pts_ab)
     ranges_ii = experiments.unstable_ranges(best["rpm"], [b != "none stable" for b in best["branch"]])
@@ -166,56 +154,71 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
     figs["fig09"] = figures.ball_angles(tab_ab, ranges_ii, out / "fig09_ball_angles.png")
     no_best = {"rpm": tab_no["none"]["rpm"], "load": tab_no["none"]["load"], "tipmax": tab_no["none"]["tipmax"]}
     figs["fig10"] = figures.comparison(no_best, best, out / "fig10_comparison.png")
-    bal = tab_ab.get("balanced")
-    bal_ok = bal["stable"] if bal is not None else np.array([], bool)
     grid_onset = experiments.balancing_onset(best["rpm"], np.where([b == "balanced" for b in best["branch"]], 1.0, np.nan))
     from ..engine.branches import trace
 
     bif = trace(one, "rpm", float(g.sweep[0]) if g.sweep[0] > 0 else 500.0, float(g.sweep[-1])).to_dict()
     figs["fig08_branches"] = figures.bifurcation_diagram(bif, out / "fig08_branches.png")
-    onset = stable_balanced_edge(bif, grid_onset)
-    done("sweeps")
-    # -- drag studies (Figs. 11-12) ------------------------------------------------------------------
-    stage("drag studies")
+    return dict(figs=figs, ranges_u=ranges_u, ranges_l=ranges_l, campbell_crossings=campbell_crossings, f0=f0,
+                tab_ab=tab_ab, ranges_ii=ranges_ii, crossing=crossing, peak=peak, grid_onset=grid_onset,
+                onset=stable_balanced_edge(bif, grid_onset))
+
+
+def _task_drag(s: _Setup) -> dict:
+    """The drag studies (Figs. 11-12)."""
+    g, out, one, one_no = s.grids, s.out, s.one, s.one_no
     angles = experiments.balanced_angles_vs_drag(one, (10000.0, 15000.0, 20000.0), np.linspace(0, 0.3, 13))
-    figs["fig11"] = figures.angles_vs_drag(angles, out / "fig11_angles_vs_drag.png")
+    figs = {"fig11": figures.angles_vs_drag(angles, out / "fig11_angles_vs_drag.png")}
     curves = {}
     for cd in g.drags:
         c_ab, c_no = one.replace(blades__drag=cd), one_no.replace(blades__drag=cd)
-        sw = g.sweep[::2] if not fine else g.sweep[::4]
-        p_no = analysis.sweep(c_no, sw, executor=executor)
-        p_ab = analysis.sweep(c_ab, sw, executor=executor)
+        sw = g.sweep[::2] if not s.fine else g.sweep[::4]
+        p_no = analysis.sweep(c_no, sw, executor="serial")
+        p_ab = analysis.sweep(c_ab, sw, executor="serial")
         t_no = experiments.branch_table(p_no)["none"]
         curves[cd] = ({"rpm": t_no["rpm"], "tipmax": t_no["tipmax"]}, experiments.stable_fixed_point(p_ab))
     figs["fig12"] = figures.tipmax_vs_drag(curves, out / "fig12_tipmax_vs_drag.png")
-    done("drag studies")
-    # -- c_b* maps (Figs. 13-15) ----------------------------------------------------------------------
-    stage("c_b* maps")
-    map_cd = experiments.cb_map([one.replace(blades__drag=float(v)) for v in g.map_drags], g.maps, 1.0, executor)
-    figs["fig13"] = figures.cb_map(map_cd, g.map_drags, "blade drag coefficient c_d (kg/m^2)",
-                                   "Fig. 13: c_b* vs speed and drag (D_b = 13 mm)", out / "fig13_cb_drag.png")
+    return {"figs": figs}
+
+
+def _task_maps(s: _Setup) -> dict:
+    """The c_b* maps over speed and drag, ball mass and bearing stiffness (Figs. 13-15)."""
+    g, out, cfg, one = s.grids, s.out, s.cfg, s.one
+    map_cd = experiments.cb_map([one.replace(blades__drag=float(v)) for v in g.map_drags], g.maps, 1.0, "serial")
+    figs = {"fig13": figures.cb_map(map_cd, g.map_drags, "blade drag coefficient c_d (kg/m^2)",
+                                    "Fig. 13: c_b* vs speed and drag (D_b = 13 mm)", out / "fig13_cb_drag.png")}
     base_mass = cfg.ball_mass / mass_ratio(one)
     mu_design = mass_ratio(one)
     map_mu = experiments.cb_map([one.replace(autobalancer__ball_diameter=float((6 * mu * base_mass / (math.pi * 7870.0)) ** (1 / 3)))
-                             for mu in g.mus], g.maps, 1.0, executor)
+                                 for mu in g.mus], g.maps, 1.0, "serial")
     figs["fig14"] = figures.cb_map(map_mu, g.mus, "ball mass ratio mu_b (Eq. 41)", "Fig. 14: c_b* vs speed and mu_b (c_d = 0.05)",
                                    out / "fig14_cb_mass.png", (mu_design, f"D_b = 13 mm (mu_b = {mu_design:.3f})"))
     k0, c0 = cfg.get("bearing", "stiffness"), cfg.get("bearing", "damping")
     map_ks = experiments.cb_map([one.replace(bearing__stiffness=float(k), bearing__damping=float(c0 * k / k0)) for k in g.stiffness],
-                            g.maps, 1.0, executor)
+                                g.maps, 1.0, "serial")
     figs["fig15"] = figures.cb_map(map_ks, g.stiffness, "bearing stiffness k_s (N/m), c_s scaled with k_s",
                                    "Fig. 15: c_b* vs speed and k_s (c_d = 0.05, D_b = 13 mm)", out / "fig15_cb_stiffness.png",
                                    (k0, "Table 1"), log_y=True)
     onsets = {float(mu): experiments.balancing_onset(map_mu["rpm"], row) for mu, row in zip(g.mus, map_mu["c_b"])}
-    done("c_b* maps")
-    # -- regions I (open question 1) --------------------------------------------------------------------
-    stage("regions I")
-    growth = regions_one_study(one_no, g.growth)
-    figs["regions"] = figures.growth_study(g.growth, growth["curves"], out / "regions_I_growth.png")
-    vanish = region_vanishing_drag(one_no, growth)
-    done("regions I")
-    # -- simulations (Figs. 16-20) ----------------------------------------------------------------------
-    stage("simulations")
+    gamma_cd = {float(cd): float(np.nanmax(row)) for cd, row in zip(g.map_drags, map_cd["gamma"])}
+    # existence by the linearised gamma of Eq. (26), as the previous version decided it, against the nonlinear verdict
+    in_range = map_cd["reason"] != 3
+    return dict(figs=figs, onsets=onsets, mu_design=mu_design, gamma_cd=gamma_cd,
+                fig13_changed=int(np.sum(((map_cd["gamma_linear"] > 1) != (map_cd["reason"] == 1)) & in_range)),
+                fig13_out=int(np.sum(~in_range)), fig13_cells=int(map_cd["reason"].size))
+
+
+def _task_regions(s: _Setup) -> dict:
+    """Regions I (open question 1): growth rates without AB, and the drag at which region b vanishes."""
+    growth = regions_one_study(s.one_no, s.grids.growth)
+    figs = {"regions": figures.growth_study(s.grids.growth, growth["curves"], s.out / "regions_I_growth.png")}
+    return dict(figs=figs, growth=growth, vanish=region_vanishing_drag(s.one_no, growth))
+
+
+def _task_simulations(s: _Setup) -> dict:
+    """The Table 3 runs and the 7500 rpm runs (Figs. 16-20), and the fixed points they are read against."""
+    out, cfg, one, one_no = s.out, s.cfg, s.one, s.one_no
+    figs = {}
     events = [(0.5, 3), (2.0, 4)]
     sim_no = experiments.blade_loss_run(analysis.no_ab(cfg), 15000.0, 3.5, events)
     sim_ab = experiments.blade_loss_run(cfg, 15000.0, 3.5, events)
@@ -231,42 +234,124 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
                                         "Fig. 20c: ball positions relative to the rotor at 7500 rpm (blade 3 lost at 0.5 s)"), unwrap=True))))
     lc_mean, lc_ci = experiments.window_mean(sim7_ab["t"], sim7_ab["load"], 2.0, 4.0)
     fp7 = analysis.equilibrium_set(one, 7500.0, "all")
-    done("simulations")
-    # -- region II (beyond the paper): the motion, the orbit branch from the Hopf point, basins ----------------
-    stage("region II")
-    r2 = region_two_study(one, tab_ab, executor, fine, out, figs)
-    done("region II")
-    # -- a varying speed (beyond the paper, issue 17): ramps, coast-down, limited-power drive ------------
-    stage("varying speed")
-    speed = speed_section(cfg, out, figs, fine)
-    done("varying speed")
-    # -- autobalancer design for a speed range (beyond the paper, issue 18) ----------------------------
-    stage("design")
+    return dict(figs=figs, sim_no=sim_no, sim_ab=sim_ab, sim7_ab=sim7_ab, lc_mean=lc_mean, lc_ci=lc_ci,
+                n_stable7=sum(sol["stable"] for sol in fp7["solutions"]),
+                pt15=analysis.equilibrium_set(one_no, 15000.0, "all")["solutions"][0]["bearing_load_N"],
+                pt7=analysis.equilibrium_set(one_no, 7500.0, "all")["solutions"][0]["bearing_load_N"])
+
+
+def _task_region2(s: _Setup) -> dict:
+    """Region II (beyond the paper): the motion, the orbit branch from the Hopf point, basins (its
+    figure needs the sweep's table and is drawn by ``run_paper``)."""
+    figs: dict = {}
+    r2 = region_two_study(s.one, "serial", s.fine, s.out, figs)
+    return dict(figs=figs, r2=r2)
+
+
+def _speed_task(part: str):
+    def task(s: _Setup) -> dict:
+        figs: dict = {}
+        return {"figs": figs, f"speed {part}": speed_section(s.cfg, s.out, figs, s.fine, (part,))}
+
+    task.__doc__ = f"A varying speed (beyond the paper, issue 17): the speed study's {part!r} part."
+    return task
+
+
+def _merge_speed(r: dict) -> dict:
+    """The speed section's data from its parts' tasks (the figure names in ``SPEED_FIGURES`` order)."""
+    from .transients import SPEED_PARTS
+
+    speed: dict = {"figure_names": []}
+    for part in SPEED_PARTS:
+        data = dict(r.pop(f"speed {part}"))
+        speed["figure_names"] += data.pop("figure_names")
+        speed.update(data)
+    return speed
+
+
+def _task_design(s: _Setup) -> dict:
+    """Autobalancer design for a speed range (beyond the paper, issue 18)."""
     from .design_study import report_section as design_section
 
-    design = design_section(out, coarse=not fine, cfg=cfg)
-    done("design")
-    # -- appendix --------------------------------------------------------------------------------------
-    stage("appendix")
+    return dict(figs={}, design=design_section(s.out, coarse=not s.fine, cfg=s.cfg))
+
+
+def _task_appendix(s: _Setup) -> dict:
+    """The appendix's matrices, entry by entry against the derivation (compare-paper.md)."""
     from ...derive.check.compare import compare, write_report
 
     comparison = compare()
-    write_report(out, comparison)
-    done("appendix")
-    # -- headline table and report -----------------------------------------------------------------------
-    stage("report")
+    write_report(s.out, comparison)
+    return dict(figs={}, comparison=comparison)
+
+
+#: The report's pieces of work (each ``_task_<name>``: independent, drawing its own figures, returning
+#: plain data), longest first, so that a pool that takes them in order ends them together.
+TASKS = {"design": _task_design, "drag": _task_drag, "speed ramps": _speed_task("ramps"), "sweeps": _task_sweeps,
+         "region II": _task_region2, "speed drive": _speed_task("drive"), "c_b* maps": _task_maps,
+         "appendix": _task_appendix, "speed coast": _speed_task("coast"), "simulations": _task_simulations,
+         "regions I": _task_regions}
+
+
+def _run_task(job: tuple[str, _Setup]) -> tuple[dict, float]:
+    """One task in a worker (or this process): its data and its wall time (s)."""
+    t = time.perf_counter()
+    data = TASKS[job[0]](job[1])
+    return data, time.perf_counter() - t
+
+
+def run_paper(out: Path, fine: bool = False, executor: str = "process", progress: bool = True) -> dict:
+    """Every figure and table of the report into ``out``: the models first (compiled once, in this
+    process), then the ``TASKS`` on ``executor`` (each serial inside; "process": one worker per
+    core), then the figure that joins two tasks and the report.  Returns the headline rows, the
+    report's paths and the figures; ``out/timings.json`` has each task's and the whole run's seconds."""
+    import json
+
+    from ...files import atomic_write
+    from ..engine.executor import run_pieces
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    clear_previous_report(out)
+    cfg = paper_config()
+    setup = _Setup(out, fine)
+    t_start = time.perf_counter()
+    timings = {}
+    say = (lambda m: print(f"paper: {m}", file=sys.stderr, flush=True)) if progress else (lambda m: None)
+    say("models (compiled on first use)")
+    for c in (setup.one, setup.one_no, analysis.no_ab(cfg), cfg, analysis.no_ab(cfg.replace(blades__missing=[3, 4])),
+              cfg.replace(blades__missing=[3, 4])):
+        analysis.model_of(c.structure)
+    timings["models"] = time.perf_counter() - t_start
+    say(f"{len(TASKS)} studies on the {executor} executor: {', '.join(TASKS)}")
+    t_tasks = time.perf_counter()
+    results = run_pieces(_run_task, [(name, setup) for name in TASKS], executor,
+                         progress="paper" if progress else None)
+    timings["studies (wall)"] = time.perf_counter() - t_tasks
+    r = {}
+    figs = {}
+    for name, (data, seconds) in zip(TASKS, results):
+        timings[name] = seconds
+        figs.update(data.pop("figs"))
+        r.update(data)
+    t_report = time.perf_counter()
+    r["speed"] = _merge_speed(r)
+    r2 = r["r2"]
+    figs["region2"] = figures.orbit_branch(r["tab_ab"], r2["rows"], r2["hopf"].rpm, r2["motions"], out / "region2_orbits.png")
     m_b_min, D_min = sizing_diameter(cfg)
-    ph_no, ph_ab = sim_no["phases"], sim_ab["phases"]
-    pt15 = analysis.equilibrium_set(one_no, 15000.0, "all")["solutions"][0]["bearing_load_N"]
-    pt7 = analysis.equilibrium_set(one_no, 7500.0, "all")["solutions"][0]["bearing_load_N"]
-    n_stable7 = sum(s["stable"] for s in fp7["solutions"])
+    ph_no, ph_ab = r["sim_no"]["phases"], r["sim_ab"]["phases"]
+    onsets, vanish, tab_ab = r["onsets"], r["vanish"], r["tab_ab"]
+    bal = tab_ab.get("balanced")
+    bal_ok = bal["stable"] if bal is not None else np.array([], bool)
     mu01 = _interp_onset(onsets, 0.10)
     mu014 = _interp_onset(onsets, 0.14)
+    crossing, peak, f0, onset, grid_onset = r["crossing"], r["peak"], r["f0"], r["onset"], r["grid_onset"]
+    lc_mean, lc_ci = r["lc_mean"], r["lc_ci"]
     rows = [
         _row("hub lateral frequency, Omega = 0, undamaged", 70.1, f0, "Hz", "Sec. IV, Fig. 6"),
         _row("first lateral-mode crossing speed (peak of the no-AB load)", 4530.0, crossing, "rpm", "Figs. 7-9"),
         _row("peak bearing load near crossing, one blade lost, no AB", 1550.0, peak, "N", "Fig. 7a"),
-        _row("supercritical bearing load, one blade lost, no AB (15000 rpm)", 90.0, pt15, "N", "Fig. 7a"),
+        _row("supercritical bearing load, one blade lost, no AB (15000 rpm)", 90.0, r["pt15"], "N", "Fig. 7a"),
         _row("ball mass for D_b = 13 mm", 0.00905, cfg.ball_mass, "kg", "Table 2, Eq. (38)"),
         _row("minimum ball diameter from Eq. (38), rounded up", 13.0, float(math.ceil(D_min * 1e3)), "mm", "Sec. IV",
              f"unrounded {D_min * 1e3:.2f} mm"),
@@ -281,56 +366,62 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
         _row("... steady (mean of the last 0.1 s before 2.0 s)", 0.0, ph_ab[1]["final_bearing_load_N"], "N", "Fig. 17"),
         _row("with AB, second loss: peak", 406.0, ph_ab[2]["peak_bearing_load_N"], "N", "Figs. 17-18"),
         _row("... steady (AB saturated, balls merging)", 68.0, ph_ab[2]["final_bearing_load_N"], "N", "Figs. 17-18"),
-        _row("7500 rpm, one blade lost, no AB, steady", 126.0, pt7, "N", "Fig. 19"),
-        _row("7500 rpm with AB: stable fixed points", 0.0, float(n_stable7), "", "Fig. 20",
+        _row("7500 rpm, one blade lost, no AB, steady", 126.0, r["pt7"], "N", "Fig. 19"),
+        _row("7500 rpm with AB: stable fixed points", 0.0, float(r["n_stable7"]), "", "Fig. 20",
              f"time-averaged load in the limit cycle {lc_mean:.1f} +- {lc_ci:.1f} N (2-4 s)"),
         _row("mu_b = 0.1: balancing from", 7000.0, mu01, "rpm", "Fig. 14", "onset interpolated on our mu_b grid"),
         _row("mu_b = 0.14: balancing from", 10000.0, mu014, "rpm", "Fig. 14", "onset interpolated on our mu_b grid"),
         _row("region b of Fig. 13 vanishes for c_d >", 0.65, vanish["exact"], "kg/m^2", "Fig. 13",
              f"paper form (Eq. 8c): {vanish['paper']}"),
     ]
-    gamma_cd = {float(cd): float(np.nanmax(row)) for cd, row in zip(g.map_drags, map_cd["gamma"])}
-    # existence by the linearised gamma of Eq. (26), as the previous version decided it, against the nonlinear verdict
-    in_range = map_cd["reason"] != 3
-    fig13_changed = int(np.sum(((map_cd["gamma_linear"] > 1) != (map_cd["reason"] == 1)) & in_range))
-    fig13_out = int(np.sum(~in_range))
-    fig13_cells = int(map_cd["reason"].size)
+    mu_design = r["mu_design"]
     scale = 0.086 / mu_design
     onset_scaled = {mu: _interp_onset(onsets, mu / scale) for mu in (0.10, 0.14)}
     explanations = explain(rows, dict(rigid=rigid_crossing(cfg), ph_no=ph_no, ph_ab=ph_ab, onset_scaled=onset_scaled,
-                                      scale=scale, gamma_cd=gamma_cd, vanish=vanish, lc=(lc_mean, lc_ci), no_ab_7500=pt7))
-    context = dict(rows=rows, comparison=comparison, explanations=explanations, gamma_cd=gamma_cd,
-                   fig13_changed=fig13_changed, fig13_cells=fig13_cells, fig13_out=fig13_out,
+                                      scale=scale, gamma_cd=r["gamma_cd"], vanish=vanish, lc=(lc_mean, lc_ci),
+                                      no_ab_7500=r["pt7"]))
+    context = dict(rows=rows, comparison=r["comparison"], explanations=explanations, gamma_cd=r["gamma_cd"],
+                   fig13_changed=r["fig13_changed"], fig13_cells=r["fig13_cells"], fig13_out=r["fig13_out"],
                    onset_scaled=onset_scaled, mu_scale=scale, figs={k: Path(v).name for k, v in figs.items()}, fine=fine,
-                   growth=growth, vanish=vanish, ranges_l=ranges_l, ranges_u=ranges_u, ranges_ii=ranges_ii,
-                   crossing=crossing, peak=peak, f0=f0, onsets=onsets, mu_design=mu_design,
+                   growth=r["growth"], vanish=vanish, ranges_l=r["ranges_l"], ranges_u=r["ranges_u"],
+                   ranges_ii=r["ranges_ii"], crossing=crossing, peak=peak, f0=f0, onsets=onsets, mu_design=mu_design,
                    mu_variants=mass_ratio_variants(cfg), D_min=D_min, m_b_min=m_b_min, lc_mean=lc_mean, lc_ci=lc_ci,
-                   sim7_ab=sim7_ab, n_stable7=n_stable7, ph_no=ph_no, ph_ab=ph_ab,
-                   balls_no_ab_15k=pt15, no_ab_7500=pt7,
-                   timings={k: v for k, v in timings.items() if k != "report"},  # the stages that have ended
+                   sim7_ab=r["sim7_ab"], n_stable7=r["n_stable7"], ph_no=ph_no, ph_ab=ph_ab,
+                   balls_no_ab_15k=r["pt15"], no_ab_7500=r["pt7"],
+                   timings=dict(timings),  # the stages that have ended
                    wall=time.perf_counter() - t_start,
-                   rigid_crossing=rigid_crossing(cfg), r2=r2, campbell_crossings=campbell_crossings,
-                   speed=speed, design=design)
+                   rigid_crossing=rigid_crossing(cfg), r2=r2, campbell_crossings=r["campbell_crossings"],
+                   speed=r["speed"], design=r["design"])
     from .report import write_report as write_paper_report
 
     paths = write_paper_report(out, context)
-    done("report")
-    if bar:
-        bar.close()
-    return {"rows": rows, "report": paths, "figures": figs}
+    timings["report"] = time.perf_counter() - t_report
+    timings["total"] = time.perf_counter() - t_start
+    atomic_write(out / "timings.json", json.dumps({"executor": executor, "fine": fine, "seconds": timings}, indent=1) + "\n")
+    say(f"done in {timings['total']:.0f} s")
+    return {"rows": rows, "report": paths, "figures": figs, "timings": timings}
 
 
-def speed_section(cfg: Config, out: Path, figs: dict, fine: bool) -> dict:
-    """Run ``transients.speed_study`` and draw its four figures into ``out`` (keys added to ``figs``);
-    the study's data, with the figure file names, for the report's speed section."""
+#: The speed study's figures, per part of ``transients.speed_study``: (figs key, figure function, file)
+SPEED_FIGURES = {"ramps": (("speed_ramps", "ramp_loads", "speed_ramps_load.png"),
+                           ("speed_peaks", "ramp_peaks", "speed_ramp_peaks.png")),
+                 "coast": (("speed_coast", "coast_down", "speed_coast_down.png"),),
+                 "drive": (("speed_drive", "drive_capture", "speed_drive_capture.png"),)}
+
+
+def speed_section(cfg: Config, out: Path, figs: dict, fine: bool, parts=None) -> dict:
+    """Run ``transients.speed_study`` (its ``parts``, default all) and draw their figures into ``out``
+    (keys added to ``figs``); the study's data, with the figure file names, for the report's speed
+    section."""
     from . import transients
 
-    study = transients.speed_study(cfg, fine)
-    figs["speed_ramps"] = figures.ramp_loads(study, out / "speed_ramps_load.png")
-    figs["speed_peaks"] = figures.ramp_peaks(study, out / "speed_ramp_peaks.png")
-    figs["speed_coast"] = figures.coast_down(study, out / "speed_coast_down.png")
-    figs["speed_drive"] = figures.drive_capture(study, out / "speed_drive_capture.png")
-    names = [Path(figs[k]).name for k in ("speed_ramps", "speed_peaks", "speed_coast", "speed_drive")]
+    parts = tuple(parts or transients.SPEED_PARTS)
+    study = transients.speed_study(cfg, fine, parts=parts)
+    names = []
+    for part in parts:
+        for key, fn, name in SPEED_FIGURES[part]:
+            figs[key] = getattr(figures, fn)(study, out / name)
+            names.append(Path(figs[key]).name)
     return dict(study, figure_names=names)
 
 
@@ -416,9 +507,10 @@ def rigid_crossing(cfg: Config) -> dict:
     return out
 
 
-def region_two_study(one: Config, tab_ab: dict, executor: str, fine: bool, out: Path, figs: dict) -> dict:
+def region_two_study(one: Config, executor: str, fine: bool, out: Path, figs: dict) -> dict:
     """Region II with the AB, blade 3 lost: the Hopf point of the balanced branch, the orbit
-    branch born there, the long-run motion at several speeds and (``fine``) basin maps."""
+    branch born there, the long-run motion at several speeds and (``fine``) basin maps (their
+    figures into ``figs``; the orbit branch's figure is ``figures.orbit_branch``'s, drawn by the caller)."""
     from . import region2
 
     speeds = np.arange(4000.0, 9501.0, 500.0) if fine else np.array([6000.0, 7500.0, 9000.0])
@@ -431,7 +523,6 @@ def region_two_study(one: Config, tab_ab: dict, executor: str, fine: bool, out: 
     rows = [dict(s.to_dict(), swing_parameter_deg=a) for s, a in zip(branch.points, branch.amplitudes_deg)]
     stride = max(1, len(rows) // 24)
     table_rows = rows[::stride] + ([rows[-1]] if (len(rows) - 1) % stride else [])
-    figs["region2"] = figures.orbit_branch(tab_ab, rows, h.rpm, motions, out / "region2_orbits.png")
     basin = {}
     if fine:
         for rpm in (7500.0, 12000.0):

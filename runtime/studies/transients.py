@@ -153,27 +153,37 @@ def capture_scan(cfg, taus, **kw) -> dict:
 
 
 RAMP_RATES = (250.0, 500.0, 1000.0, 2000.0)  # rpm/s: the report's ramps (issue 17)
+SPEED_PARTS = ("ramps", "coast", "drive")  # speed_study's independent parts
 
 
-def speed_study(intact, fine: bool = False, log=None) -> dict:
+def speed_study(intact, fine: bool = False, log=None, parts=SPEED_PARTS) -> dict:
     """The report's section on a varying speed (issue 17), for the undamaged rotor ``intact`` (the
     paper's: ``reproduction.paper_config()``) and it with blade 3 lost: plain data for
     ``figures.ramp_loads``, ``ramp_peaks``, ``coast_down``, ``drive_capture`` and the template.
 
-    - ramps 3000 -> 6000 rpm at ``RAMP_RATES`` (and 125 rpm/s without balls), blade 3 lost, with and
+    - "ramps": 3000 -> 6000 rpm at ``RAMP_RATES`` (and 125 rpm/s without balls), blade 3 lost, with and
       without balls, against the steady no-AB peak and the Jeffcott closed form (``passage``);
-    - the coast-down from 15000 rpm (tau 2 s) with blade 3 lost at 0.05 s, with and without balls,
-      and with balls for other loss instants (the spread of the chaotic passage through region II);
-    - the motor torque that just passes the critical speed (bisection), with and without balls, and
-      a scan around the bracket with balls that says whether passing is monotone in tau0.
+    - "coast": the coast-down from 15000 rpm (tau 2 s) with blade 3 lost at 0.05 s, with and without
+      balls, and with balls for other loss instants (the spread of the chaotic passage through region II);
+    - "drive": the motor torque that just passes the critical speed (bisection), with and without balls,
+      and a scan around the bracket with balls that says whether passing is monotone in tau0.
+
+    ``parts``: which of them (independent: the report runs each as a task of its own).
     """
+    say = log or (lambda _m: None)
+    out: dict = {}
+    for part in parts:
+        say(f"speed study: {part}")
+        out.update(_SPEED_PARTS[part](intact, fine))
+    return out
+
+
+def _ramps(intact, fine: bool) -> dict:
     from . import passage
 
-    say = log or (lambda _m: None)
+    nb = no_balls(intact.replace(blades__missing=[3]))
     one = intact.replace(blades__missing=[3])
-    nb = no_balls(one)
     out: dict = {}
-    say("speed study: steady peak and ramps")
     grid = np.linspace(3000.0, 6000.0, 61)
     out["steady_curve"] = {"rpm": grid.tolist(), "bearing_load_N": [steady_load(nb, r) for r in grid]}
     out["steady_peak"] = steady_peak(nb)
@@ -194,27 +204,38 @@ def speed_study(intact, fine: bool = False, log=None) -> dict:
                      "within": bool(abs(ratio - c["peak_ratio"]) <= c["accuracy"]
                                     and abs(shift - c["speed_shift_rpm"]) <= c["accuracy"] * c["speed_shift_rpm"])})
     out["jeffcott"] = {"rotor": rotor.to_dict(), "closed_form": closed, "comparison": rows}
-    say("speed study: coast-down")
+    return out
+
+
+def _coast(intact, fine: bool) -> dict:
     kw = dict(blade=3, rpm0=15000.0, tau=2.0)
-    out["coast"] = {"blade": 3, "rpm0": 15000.0, "tau_s": 2.0, "region2_rpm": 9200.0, "critical_band_rpm": [3000.0, 4800.0],
-                    "with_balls": coast_down(intact, keep_series=True, **kw),
-                    "no_balls": coast_down(no_balls(intact), keep_series=True, **kw)}
+    coast = {"blade": 3, "rpm0": 15000.0, "tau_s": 2.0, "region2_rpm": 9200.0, "critical_band_rpm": [3000.0, 4800.0],
+             "with_balls": coast_down(intact, keep_series=True, **kw),
+             "no_balls": coast_down(no_balls(intact), keep_series=True, **kw)}
     spread = []
     for t_loss in ((0.03, 0.07, 0.09, 0.11) if fine else (0.03, 0.07)):
         c = coast_down(intact, t_loss=t_loss, **kw)
         spread.append({"t_loss_s": t_loss, "peak_in_critical_band": c["peak_in_critical_band"],
                        "peak_region2_above_critical_band": c["peak_region2_above_critical_band"]})
-    out["coast"]["with_balls_other_loss_times"] = spread
-    say("speed study: limited-power drive")
+    coast["with_balls_other_loss_times"] = spread
+    return {"coast": coast}
+
+
+def _drive(intact, fine: bool) -> dict:
+    one = intact.replace(blades__missing=[3])
+    nb = no_balls(one)
     tol = 0.01 if fine else 0.04
-    out["drive"] = {"passed_rpm": 4500.0, "no_balls": passing_torque(nb, 2.0, 12.0, tol=tol, keep_series=True),
-                    "with_balls": passing_torque(one, 2.0, 12.0, tol=tol, keep_series=True)}
-    wb = out["drive"]["with_balls"]
+    drive_ = {"passed_rpm": 4500.0, "no_balls": passing_torque(nb, 2.0, 12.0, tol=tol, keep_series=True),
+              "with_balls": passing_torque(one, 2.0, 12.0, tol=tol, keep_series=True)}
+    wb = drive_["with_balls"]
     if wb["found"]:
         mid = 0.5 * sum(wb["bracket"])
         # fine enough to see the mixed band (about 0.3 N m wide on the paper's rotor, docs/speed_profiles.md §5)
-        out["drive"]["with_balls_scan"] = capture_scan(one, np.linspace(mid - 0.2, mid + 0.2, 41 if fine else 21))
-    return out
+        drive_["with_balls_scan"] = capture_scan(one, np.linspace(mid - 0.2, mid + 0.2, 41 if fine else 21))
+    return {"drive": drive_}
+
+
+_SPEED_PARTS = {"ramps": _ramps, "coast": _coast, "drive": _drive}
 
 
 def main(argv=None) -> int:
