@@ -533,3 +533,44 @@ def test_the_motor_law_in_c_is_the_motors_torque():
         tau, slope = direct.law_at(motor.law(), om)
         assert np.allclose(tau, [motor.torque(w) for w in om], rtol=1e-12, atol=1e-12)
         assert np.allclose(slope, [motor.torque_slope(w) for w in om], rtol=1e-9, atol=1e-12)
+
+
+def test_pattern_rays_in_c_give_the_python_rays_states():
+    """equilibrium.pattern_states with its rays in C (direct.elastic_ray) against the same Newton in
+    Python (_elastic_at): the same grid values to rounding, and the same fixed points, at three speeds
+    and both patterns of two balls."""
+    from autobal.runtime.engine import equilibrium as eqm
+
+    cfg = defaults().replace(blades__missing=[3])
+    model = analysis.model_of(cfg.structure)
+    lay = eqm.Layout.of(model)
+    for rpm in (6000.0, 12000.0, 19000.0):
+        p = cfg.parameters(rpm, model.structure.present)
+        cl = eqm.clamped_rotor(model, p, lay)
+        for pat in eqm.patterns(lay.n_balls):
+            psi = 0.7
+            e = np.array([np.cos(psi), np.sin(psi)])
+            amps = np.linspace(0.0, 0.05, 9)
+            Z, F = direct.elastic_ray(model, p, cl.q, lay.elastic, lay.hub, lay.balls, psi + pat.offsets, e, amps,
+                                      cl.q[lay.elastic], 25)
+            z = cl.q[lay.elastic].copy()
+            for j, a in enumerate(amps):
+                q = cl.q.copy()
+                q[lay.hub] = a * e
+                q[lay.balls] = psi + pat.offsets
+                z, ok = eqm._elastic_at(model, p, q, lay.elastic, z)
+                if not ok:
+                    assert len(Z) == j
+                    break
+                assert np.allclose(Z[j], z, rtol=1e-9, atol=1e-15)
+                assert np.allclose(F[j], model.static_residual(q, p)[lay.hub], rtol=1e-7, atol=1e-9)
+            assert len(Z) >= 3
+            in_c = eqm.pattern_states(model, p, lay, pat, cl)
+            try:
+                eqm._ray_in_c, saved = (lambda m: False), eqm._ray_in_c
+                in_py = eqm.pattern_states(model, p, lay, pat, cl)
+            finally:
+                eqm._ray_in_c = saved
+            assert len(in_c) == len(in_py)
+            for a, b in zip(in_c, in_py):
+                assert np.allclose(a.q, b.q, rtol=1e-9, atol=1e-12)

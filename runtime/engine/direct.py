@@ -128,6 +128,9 @@ def driver() -> ctypes.CDLL:
                                          _P]
     lib.ab_dense_solve.restype = ctypes.c_int
     lib.ab_dense_solve.argtypes = [ctypes.c_int, _P, _P, _P, ctypes.POINTER(ctypes.c_int)]
+    lib.ab_elastic_ray.restype = ctypes.c_int
+    lib.ab_elastic_ray.argtypes = [ctypes.c_int, _P, _V, _V, _V, _V, _V, _V, _P, ctypes.c_int, _LL, ctypes.c_int, _LL,
+                                   ctypes.c_int, _LL, _P, _P, ctypes.c_int, _P, _P, ctypes.c_int, _P, _P]
     lib.ab_law_at.restype = ctypes.c_int
     lib.ab_law_at.argtypes = [_P, ctypes.c_int, _P, _P, _P]
     lib.ab_outputs.restype = ctypes.c_int
@@ -413,6 +416,25 @@ def idas_newton_solve(model, p, x, xd, cj: float, b, newton: str) -> np.ndarray:
     if flag:
         raise IntegrationError(f"the {newton} Newton solve failed (flag {flag})", t_reached=0.0)
     return out
+
+
+def elastic_ray(model, p, q_base, rows, hub, balls, ball_angles, e, amps, z0, max_it: int):
+    """``equilibrium.pattern_states``' ray in C (the driver's ``ab_elastic_ray``): for each hub position
+    amps[j] e in order, the balls at ``ball_angles`` (rad) and the rest at ``q_base``, ``_elastic_at``'s
+    Newton on the coordinates ``rows`` warm-started along the ray.  Returns (Z (n, len(rows)), F (n,
+    len(hub)): the hub rows of the static residual there) for the n points before the first that did
+    not converge."""
+    lib = driver()
+    idx = [np.ascontiguousarray(a, dtype=np.int64) for a in (rows, hub, balls)]
+    p, q_base, ball_angles, e, amps, z0 = (np.ascontiguousarray(a, dtype=float) for a in (p, q_base, ball_angles, e, amps, z0))
+    Z, F = np.empty((len(amps), len(idx[0]))), np.empty((len(amps), len(idx[1])))
+    ll = lambda a: a.ctypes.data_as(_LL)
+    n = lib.ab_elastic_ray(model.n_dof, _ptr(p), *_addresses(model, "static_residual"), *_addresses(model, "static_jacobian"),
+                           _ptr(q_base), len(idx[0]), ll(idx[0]), len(idx[1]), ll(idx[1]), len(idx[2]), ll(idx[2]),
+                           _ptr(ball_angles), _ptr(e), len(amps), _ptr(amps), _ptr(z0), int(max_it), _ptr(Z), _ptr(F))
+    if n < 0:
+        raise ValueError(f"the driver refused the ray's arguments ({n})")
+    return Z[:n], F[:n]
 
 
 def law_at(law: tuple[int, np.ndarray], s) -> tuple[np.ndarray, np.ndarray]:

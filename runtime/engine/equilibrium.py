@@ -694,6 +694,15 @@ def _elastic_at(model, p, q, rows, z0, max_it: int = 25):
     return z, bool(np.abs(r / rs).max() < 1e-9)
 
 
+def _ray_in_c(model) -> bool:
+    """Whether ``pattern_states`` can run its rays in C: a compiled library and the driver here."""
+    if not hasattr(model.functions.get("static_residual"), "addresses"):
+        return False
+    from . import direct
+
+    return direct.available()
+
+
 def pattern_states(model, p, lay: Layout, pat: Pattern, cl: Clamped | None = None) -> list[Equilibrium]:
     """Every fixed point with the balls in ``pat`` (unclassified: branch "?").
 
@@ -716,11 +725,20 @@ def pattern_states(model, p, lay: Layout, pat: Pattern, cl: Clamped | None = Non
     F = np.full((len(psis), len(amps), 2), np.nan)
     Z = np.zeros((len(psis), len(amps), len(el)))
     j0 = int(np.argmin(np.abs(amps)))
+    in_c = _ray_in_c(model)
     for i, psi in enumerate(psis):
         e = np.array([math.cos(psi), math.sin(psi)])
         for order in (range(j0, len(amps)), range(j0, -1, -1)):
+            js = list(order)
+            if in_c:  # the same Newton in C, one call per ray (direct.elastic_ray)
+                from . import direct
+
+                z_ray, f_ray = direct.elastic_ray(model, p, cl.q, el, lay.hub, lay.balls, psi + pat.offsets, e,
+                                                  amps[js], cl.q[el], 25)
+                Z[i, js[:len(z_ray)]], F[i, js[:len(f_ray)]] = z_ray, f_ray
+                continue
             z = cl.q[el].copy()
-            for j in order:
+            for j in js:
                 q = cl.q.copy()
                 q[lay.hub] = amps[j] * e
                 q[lay.balls] = psi + pat.offsets

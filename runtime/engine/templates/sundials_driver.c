@@ -1167,6 +1167,137 @@ done:
   return flag;
 }
 
+/* ---- the patterned states' rays (equilibrium.pattern_states, _elastic_at) -----------------------
+ * Along one ray of hub positions q_hub = amps[j] e, j = 0 .. n_amps - 1 in the given order, the balls
+ * held at ball_angles and every other coordinate at q_base: Newton on the elastic rows (twist and
+ * blades) of the static residual r(q, p), warm-started from the previous point (z0 first), with row-
+ * scaled steps, as equilibrium._elastic_at: converged when max |r_i / s_i| < 1e-11 (s_i the largest
+ * |J_ik| of row i over the elastic columns), at most max_it steps, then accepted below 1e-9.  Writes
+ * z (n_rows) and the hub rows of r into Z_out and F_out per point; returns the number of points done
+ * (it stops at the first that does not converge), or -1000 for bad arguments. */
+typedef struct {
+  ab_fun res, jac;
+  ci nq, ne;
+  const long long *rows;
+  ci *pos;          /* nq: the coordinate's position among the rows, or -1 */
+  double *q, *J, *r, *s, *dz;
+  ci *piv;
+} ray_t;
+
+static void ray_free(ray_t *w) {
+  fun_free(&w->res);
+  fun_free(&w->jac);
+  free(w->pos); free(w->q); free(w->J); free(w->r); free(w->s); free(w->dz); free(w->piv);
+}
+
+/* r(q) and the elastic block of dr/dq into w (row scales s); 0, or 1 if not finite, -1 on failure */
+static int ray_eval(ray_t *w, const double *p, int with_jacobian) {
+  w->res.arg[0] = w->q;
+  w->res.arg[1] = p;
+  if (fun_call(&w->res)) return -1;
+  if (!with_jacobian) return 0;
+  w->jac.arg[0] = w->q;
+  w->jac.arg[1] = p;
+  if (fun_call(&w->jac)) return -1;
+  ci ne = w->ne;
+  memset(w->J, 0, (size_t)(ne * ne) * sizeof(double));
+  for (ci j = 0; j < w->nq; j++) {
+    ci cj = w->pos[j];
+    if (cj < 0) continue;
+    for (ci k = w->jac.colind[0][j]; k < w->jac.colind[0][j + 1]; k++) {
+      ci ri = w->pos[w->jac.row[0][k]];
+      if (ri >= 0) w->J[ri + cj * ne] = w->jac.val[0][k];
+    }
+  }
+  for (ci i = 0; i < ne; i++) {
+    double m = 0.0;
+    for (ci j = 0; j < ne; j++) m = fabs(w->J[i + j * ne]) > m ? fabs(w->J[i + j * ne]) : m;
+    w->s[i] = m == 0.0 ? 1.0 : m;
+  }
+  const double *r = w->res.val[0];
+  for (ci i = 0; i < ne; i++) if (!isfinite(r[w->rows[i]])) return 1;
+  return all_finite(w->J, ne * ne) ? 0 : 1;
+}
+
+static double ray_scaled_norm(const ray_t *w) {
+  double m = 0.0;
+  for (ci i = 0; i < w->ne; i++) {
+    double v = fabs(w->res.val[0][w->rows[i]] / w->s[i]);
+    m = v > m ? v : m;
+  }
+  return m;
+}
+
+/* Newton at the current q's hub and balls from z (in place); 1 if converged */
+static int ray_newton(ray_t *w, const double *p, double *z, int max_it) {
+  ci ne = w->ne;
+  for (int it = 0; it < max_it; it++) {
+    for (ci i = 0; i < ne; i++) w->q[w->rows[i]] = z[i];
+    int e = ray_eval(w, p, 1);
+    if (e) return 0;
+    if (ray_scaled_norm(w) < 1e-11) return 1;
+    for (ci i = 0; i < ne; i++) { /* (J / s) dz = r / s */
+      w->dz[i] = w->res.val[0][w->rows[i]] / w->s[i];
+      for (ci j = 0; j < ne; j++) w->J[i + j * ne] /= w->s[i];
+    }
+    if (lu_factor(w->J, ne, w->piv)) return 0;
+    lu_solve(w->J, ne, w->piv, w->dz);
+    for (ci i = 0; i < ne; i++) z[i] -= w->dz[i];
+  }
+  for (ci i = 0; i < ne; i++) w->q[w->rows[i]] = z[i];
+  if (ray_eval(w, p, 0)) return 0; /* the scales of the last step, as _elastic_at */
+  for (ci i = 0; i < ne; i++) if (!isfinite(w->res.val[0][w->rows[i]])) return 0;
+  return ray_scaled_norm(w) < 1e-9;
+}
+
+int ab_elastic_ray(int nq, const double *p, void *res, void *res_work, void *res_sp, void *jac, void *jac_work,
+                   void *jac_sp, const double *q_base, int n_rows, const long long *rows, int n_hub, const long long *hub,
+                   int n_balls, const long long *balls, const double *ball_angles, const double *e, int n_amps,
+                   const double *amps, const double *z0, int max_it, double *Z_out, double *F_out) {
+  ray_t w;
+  memset(&w, 0, sizeof w);
+  w.nq = nq;
+  w.ne = n_rows;
+  w.rows = rows;
+  int done = -1000;
+  if (nq < 1 || n_rows < 1 || n_rows > nq || fun_init(&w.res, res, res_work, res_sp, 1) || !dense_vector(&w.res, 0, nq) ||
+      fun_init(&w.jac, jac, jac_work, jac_sp, 1) || w.jac.nrow[0] != nq || w.jac.ncol[0] != nq)
+    goto out;
+  w.pos = malloc((size_t)nq * sizeof(ci));
+  w.q = malloc((size_t)nq * sizeof(double));
+  w.J = malloc((size_t)(n_rows * n_rows) * sizeof(double));
+  w.r = malloc((size_t)n_rows * sizeof(double));
+  w.s = malloc((size_t)n_rows * sizeof(double));
+  w.dz = malloc((size_t)n_rows * sizeof(double));
+  w.piv = malloc((size_t)n_rows * sizeof(ci));
+  if (!w.pos || !w.q || !w.J || !w.r || !w.s || !w.dz || !w.piv) goto out;
+  for (ci i = 0; i < nq; i++) w.pos[i] = -1;
+  for (int i = 0; i < n_rows; i++) {
+    if (rows[i] < 0 || rows[i] >= nq) goto out;
+    w.pos[rows[i]] = i;
+  }
+  for (int i = 0; i < n_hub; i++) if (hub[i] < 0 || hub[i] >= nq) goto out;
+  for (int i = 0; i < n_balls; i++) if (balls[i] < 0 || balls[i] >= nq) goto out;
+  double *z = w.r; /* the warm start, carried along the ray */
+  memcpy(z, z0, (size_t)n_rows * sizeof(double));
+  done = 0;
+  for (int j = 0; j < n_amps; j++) {
+    memcpy(w.q, q_base, (size_t)nq * sizeof(double));
+    for (int i = 0; i < n_hub; i++) w.q[hub[i]] = amps[j] * e[i];
+    for (int i = 0; i < n_balls; i++) w.q[balls[i]] = ball_angles[i];
+    if (!ray_newton(&w, p, z, max_it)) break;
+    memcpy(Z_out + (size_t)j * n_rows, z, (size_t)n_rows * sizeof(double));
+    w.res.arg[0] = w.q; /* q holds z: the residual there */
+    w.res.arg[1] = p;
+    if (fun_call(&w.res)) break;
+    for (int i = 0; i < n_hub; i++) F_out[(size_t)j * n_hub + i] = w.res.val[0][hub[i]];
+    done = j + 1;
+  }
+out:
+  ray_free(&w);
+  return done;
+}
+
 /* ---- outputs on the grid ------------------------------------------------------------------- */
 
 /* Each output of fn(x, p) at each of the n_points states xs (row-major, n each), densely, output
