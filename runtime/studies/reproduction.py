@@ -293,6 +293,11 @@ TASKS = {"design": _task_design, "drag": _task_drag, "speed ramps": _speed_task(
          "regions I": _task_regions}
 
 
+def _compile(structure) -> None:
+    """A structure's library into the cache (emitted and compiled where it is missing)."""
+    analysis.model_of(structure)
+
+
 def _run_task(job: tuple[str, _Setup]) -> tuple[dict, float]:
     """One task in a worker (or this process): its data and its wall time (s)."""
     t = time.perf_counter()
@@ -319,9 +324,11 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
     timings = {}
     say = (lambda m: print(f"paper: {m}", file=sys.stderr, flush=True)) if progress else (lambda m: None)
     say("models (compiled on first use)")
-    for c in (setup.one, setup.one_no, analysis.no_ab(cfg), cfg, analysis.no_ab(cfg.replace(blades__missing=[3, 4])),
-              cfg.replace(blades__missing=[3, 4])):
-        analysis.model_of(c.structure)
+    structures = [c.structure for c in (setup.one, setup.one_no, analysis.no_ab(cfg), cfg,
+                                        analysis.no_ab(cfg.replace(blades__missing=[3, 4])), cfg.replace(blades__missing=[3, 4]))]
+    run_pieces(_compile, structures, executor)  # into the cache, in parallel; then loaded here, once
+    for st in structures:
+        analysis.model_of(st)
     timings["models"] = time.perf_counter() - t_start
     say(f"{len(TASKS)} studies on the {executor} executor: {', '.join(TASKS)}")
     t_tasks = time.perf_counter()
