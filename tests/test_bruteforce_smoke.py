@@ -48,6 +48,7 @@ def case():
     return model, p, refs
 
 
+@pytest.mark.slow
 def test_finds_the_merged_upper_sheet_states(case):
     model, p, refs = case
     found = bruteforce.fixed_points(model, p, n_angle=4, blades="first-mode", pattern_angle=2)

@@ -28,6 +28,7 @@ def _where(c, verdict):
     return {(d.matrix, d.row, d.col) for d in c.disagreements if d.verdict == verdict}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["small", "default"])
 def test_no_unexplained_and_known_verdicts(case, request):
     c = request.getfixturevalue(case)

@@ -100,6 +100,7 @@ def _hub_forces(model, p):
     return get("F_imb"), get("F_aero")
 
 
+@pytest.mark.slow
 def test_hub_forces_vanish_for_symmetric_blades():
     model = model_of(n_blades=8, n_modes=2, missing=(), n_balls=0, form="paper")
     for rpm in (3000.0, 15000.0):
@@ -139,6 +140,7 @@ def _first_order(model, p, rng):
     return ev(E), ev(J), small
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["no_drag", "symmetric", "lost_blade"])
 def test_exact_and_paper_agree_to_first_order(case, rng):
     missing = () if case == "symmetric" else (2,)
@@ -252,6 +254,7 @@ def _whole_system_residual(st: Structure):
     return rows
 
 
+@pytest.mark.slow
 def test_composition_equals_whole_system_derivation(rng):
     st = Structure(n_blades=3, n_modes=2, missing=(), n_balls=2, form="exact")
     composed = derive(st)

@@ -95,6 +95,7 @@ def test_gamma_factorises_and_existence_with_the_margin():
         assert eqm.balanced(model, p, lay).exists is exists
 
 
+@pytest.mark.slow
 def test_rotated_damage_cases_are_equivalent():
     """Blade 1 lost is blade 3 lost rotated: with e_cc = 0 the edges agree to 1e-9 relative; with
     e_cc = 1e-7 m (fixed to the hub along h2) to 3e-5 relative (measured 1.5e-5, 0.14 rpm: docs/design.md)."""

@@ -19,6 +19,8 @@ from autobal.runtime.engine import hopf as hp
 from autobal.runtime.studies import design_charts as dc
 from autobal.runtime.studies import design_study as dst
 
+pytestmark = pytest.mark.slow  # the charted design section takes about a minute to set up
+
 
 @pytest.fixture(scope="module")
 def section(tmp_path_factory):

@@ -377,6 +377,7 @@ def test_declared_dependencies_cover_the_true_ones(exported, rotor):
     assert declared["hub_v"] == {"v_h"} and declared["hub_w"] == {"w_h"}
 
 
+@pytest.mark.slow
 def test_fmi2_and_fmi3_give_the_same_run(tmp_path, rotor):
     """The two versions wrap the same core: FMPy's CVode gives the same series for both."""
     runs = []

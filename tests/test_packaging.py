@@ -43,6 +43,7 @@ def test_wheel_metadata(wheel):
     assert any(n.startswith("autobal/generated/b8m3-k2-exact/") for n in names)
 
 
+@pytest.mark.slow
 def test_wheel_in_a_fresh_venv_runs_a_verb_from_an_unrelated_directory(wheel, tmp_path):
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)

@@ -41,6 +41,7 @@ def small_orbits(one, hopf):
             for a in (0.5, 1.0, 2.0)]
 
 
+@pytest.mark.slow
 def test_orbit_amplitude_vanishes_at_the_hopf_point(hopf, small_orbits):
     """Branch end at the Hopf point: swing -> 0 as the speed -> rpm_H, period -> 2 pi / Im(lambda)."""
     gaps = [hopf.rpm - op.mu for op in small_orbits]
@@ -150,6 +151,7 @@ def test_basins_command_needs_two_balls(tmp_path):
     assert out.returncode == 2 and "two balls" in out.stderr
 
 
+@pytest.mark.slow
 def test_limit_cycle_branch_command(tmp_path):
     """--rpm-from/--rpm-to: the Hopf point, then the branch down to the range's end, with the loss of
     stability located and named."""
@@ -181,6 +183,7 @@ def branch_end_orbits(one):
     return [(op, r2.summarize(r2.Rotor.of(one, op.mu), op.orbit)) for op in ops]
 
 
+@pytest.mark.slow
 def test_branch_end_period_grows_as_the_balls_linger_at_the_merged_saddle(one, hopf, branch_end_orbits):
     """How the branch ends (not at a Hopf point): the period grows without bound, and the
     growth is time the two balls spend together near the merged fixed point, a saddle-focus

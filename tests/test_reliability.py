@@ -356,6 +356,7 @@ def _config_case(root: Path, data: bytes, rpm: str, branch: str | None) -> tuple
 @given(doc=config_documents(),
        rpm=st.sampled_from(["15000", "15000", "3000", "4530", "0", "nan", "-1", "abc"]),
        branch=st.sampled_from([None, None, "balanced", "merged", "opposed", "none", "all", "bogus"]))
+@pytest.mark.slow
 def test_fuzz_config_in_process(doc, rpm, branch):
     data, valid = doc
     note(data.decode("utf-8", "replace"))
@@ -513,6 +514,7 @@ def _argv_root(tmp: str) -> Path:
     return root
 
 
+@pytest.mark.slow
 @settings(max_examples=150, **FUZZ)
 @given(data=st.data())
 def test_fuzz_arguments_in_process(data):

@@ -47,6 +47,7 @@ def test_blocks_are_found():
 PYTHON = re.compile(r"^```python[^\n]*\n(.*?)^```", re.S | re.M)
 
 
+@pytest.mark.slow
 def test_python_api_blocks_run(tmp_path, monkeypatch):
     """The ```python blocks of section 2 run in order in one namespace, in a temporary directory."""
     text = TUTORIAL.read_text()
@@ -62,6 +63,7 @@ def test_python_api_blocks_run(tmp_path, monkeypatch):
     assert any(abs(h - 9198.5) < 1.0 for h in hopf), hopf
 
 
+@pytest.mark.slow
 def test_tutorial_runs(tmp_path):
     cache = tmp_path / "cache"
     cache.mkdir(mode=0o700)

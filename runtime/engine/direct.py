@@ -38,7 +38,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ... import files as fileio
 from ... import keys
 from ...artifacts import DRIVER_CFLAGS, DRIVER_LIBRARY, DRIVER_LIBS, DRIVER_SOURCE, SUNDIALS_DISTRIBUTION
 from . import cache
