@@ -135,11 +135,10 @@ class Motor:
     def law(self) -> tuple[int, np.ndarray]:
         """tau_m(Omega) in the form the direct integrators evaluate in C (``speed.Profile.law``):
         the table's PCHIP pieces, held beyond its ends, or the line tau0 - (tau0 / Omega_0) Omega."""
-        from .speed import LAW_LINEAR, LAW_PPOLY
+        from .speed import LAW_LINEAR, ppoly_law
 
         if self.table:
-            x, c = self._f.x, self._f.c
-            return LAW_PPOLY, np.concatenate([[len(x) - 1], x, c.T.ravel()])
+            return ppoly_law(self._f)
         return LAW_LINEAR, np.array([self.tau0, -self.tau0 / (self.rpm0 * RPM)])
 
     def describe(self) -> dict:

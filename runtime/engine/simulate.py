@@ -178,7 +178,7 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
 
     ``load_model(structure)`` gives the runtime model of a structure; ``p_of(model)``
     its parameter vector; ``x0`` the initial state of ``structure``'s model.
-    ``integrator``: None (``resolve_integrator``: "idas-direct", or "lsoda" with a profile),
+    ``integrator``: None (``resolve_integrator``: "idas-direct"; "lsoda" for a profile without a law),
     "lsoda" (scipy, compiled f and Jacobian called from Python), "cvodes"
     (SUNDIALS through CasADi on the compiled functions, no Python between steps) or "idas"
     (SUNDIALS IDAS on the residual form with sparse Newton solves), ``runtime/engine/sundials.py``;

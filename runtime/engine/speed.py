@@ -39,6 +39,12 @@ MAX_RPM = 1e6  # far beyond any rotor of this model; a guard against a unit slip
 MAX_TABLE_BYTES = 1 << 20
 
 
+def ppoly_law(f) -> tuple[int, np.ndarray]:
+    """A scipy PPoly of cubics (``PchipInterpolator``) as the driver's held piecewise law (``Profile.law``):
+    its breaks and, per piece, the coefficients in s - x_k, highest first (PPoly's ``c[:, k]``)."""
+    return LAW_PPOLY, np.concatenate([[len(f.x) - 1], f.x, np.asarray(f.c).T.ravel()])
+
+
 class Profile:
     """A speed history; subclasses define ``omega(t)`` and ``omega_dot(t)`` (rad/s, rad/s^2)."""
 
@@ -170,8 +176,7 @@ class Table(Profile):
         return float(self._df(t))
 
     def law(self) -> tuple[int, np.ndarray]:
-        x, c = self._f.x, self._f.c  # PPoly: c[:, k] the cubic's coefficients in t - x[k], highest first
-        return LAW_PPOLY, np.concatenate([[len(x) - 1], x, c.T.ravel()])
+        return ppoly_law(self._f)
 
     def __repr__(self) -> str:
         return f"Table({self.source!r}, {len(self.t)} points)"
