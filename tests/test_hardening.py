@@ -311,6 +311,8 @@ def test_interrupted_paper_run_leaves_no_old_report(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         paper.run_paper(tmp_path, progress=False)
     assert not [n for n in paper.REPORT_FILES if (tmp_path / n).exists()]
+    # issue 28 item 33: what an interrupted run leaves is marked unfinished
+    assert "has not finished" in (tmp_path / paper.INCOMPLETE).read_text()
 
 
 def test_compare_paper_report_is_written_0644(tmp_path, monkeypatch):

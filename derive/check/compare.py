@@ -728,7 +728,7 @@ def write_report(out_dir, comparison: Comparison | None = None) -> pathlib.Path:
     c = comparison if comparison is not None else compare()
     text = render_markdown(c)
     path = out_dir / "compare-paper.md"
-    files.atomic_write(path, text)  # 0644 like every other output, via a temporary file and a rename
+    files.atomic_write(path, text)  # the umask's mode like every other output, via a temporary file and a rename
     return path
 
 

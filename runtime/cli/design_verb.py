@@ -9,6 +9,7 @@ import math
 import sys
 from pathlib import Path
 
+from ..engine.errors import raise_if_interrupted
 from .common import NumericalFailure, UserError, parse_rpm, print_json, read_config, writable_dir
 
 VARY_KEYS = ("ball_diameter", "track_radius", "damping", "balls")
@@ -42,6 +43,9 @@ def _bounds(text: str | None, vary) -> dict:
         lo, hi = _number(lo, f"--bounds {key} low"), _number(hi, f"--bounds {key} high")
         if not 0 < lo < hi:
             raise UserError(f"--bounds {key}: need 0 < LO < HI, got {lo:g}:{hi:g}")
+        if key in out:  # not the last one silently
+            raise UserError(f"--bounds {key} is given twice ({out[key][0]:g}:{out[key][1]:g} and {lo:g}:{hi:g}): "
+                            "give each key once")
         out[key] = (lo, hi)
     return out
 
@@ -88,14 +92,19 @@ def _config_defaults(args, cfg) -> set[str]:
 
 
 def cmd_design(args) -> int:
+    from ..engine import design as ds
+
     cfg = read_config(args.config)
     taken = _config_defaults(args, cfg)
+    ds.check_undamaged(cfg)  # outside the try below: the culprit is [blades], not a [design] value
     try:
         return _design(args, cfg)
-    except UserError as e:  # say where a value from the config came from
-        flags = [k for k in taken if f"--{k.replace('_', '-')}" in str(e)]
+    except UserError as e:  # say where a value from the config came from: the option the message names first
+        text = str(e)
+        at = {k: text.find(f"--{k.replace('_', '-')}") for k in taken}
+        flags = sorted((i, k) for k, i in at.items() if i >= 0)
         if flags:
-            raise UserError(f"{e} (the value is [design] {flags[0]} of the config)") from None
+            raise UserError(f"{e} (the value is [design] {flags[0][1]} of the config)") from None
         raise
 
 
@@ -119,8 +128,6 @@ def _design(args, cfg) -> int:
     bounds = _bounds(args.bounds, vary)
     weights = _weights(args.weights)
     n_blades = cfg.get("blades", "count")
-    if cfg.get("blades", "missing") or cfg.get("blades", "length_loss"):
-        raise UserError("design takes the damage from --cases: the config must not set [blades] missing or length_loss")
     try:
         cases = ds.parse_cases(args.cases, n_blades)
     except BadRequest as e:
@@ -133,6 +140,10 @@ def _design(args, cfg) -> int:
     for k, (lo, hi) in bounds.items():
         if k not in continuous:
             raise UserError(f"--bounds {k}: the key is not varied (--vary)")
+    try:  # every bound interval inside what the config accepts, before any work (and the optimiser)
+        ds.check_bounds(cfg, continuous, bounds, "--bounds")
+    except BadRequest as e:
+        raise UserError(str(e)) from None
     prob = ds.Problem(cfg, a, b, cases, continuous, bounds, gamma_max, margin, weights, not args.no_symmetry)
     log = (lambda s: print(f"autobal: design: {s}", file=sys.stderr)) if not args.json or sys.stderr.isatty() else None
     balls = {}
@@ -148,6 +159,8 @@ def _design(args, cfg) -> int:
         from ..studies.design_charts import charts
 
         res["plots"] = [str(p) for p in charts(prob, res, Path(args.plot), log)]
+    # an interrupt swallowed on the way (by a C library's callback) must not be reported as a result
+    raise_if_interrupted()
     if not res["converged"]:
         why = res.get("reason") or f"IPOPT {res.get('ipopt', {}).get('status')}, verified {res.get('feasible')}"
         if res.get("optimum") is None and res.get("reason"):

@@ -10,7 +10,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .common import NumericalFailure, UserError, parse_rpm, print_json, read_config
+from ..engine.errors import EnvironmentFailure
+from .common import PATH_ERRNOS, NumericalFailure, UserError, parse_rpm, print_json, read_config
 
 #: The paper's operating speed (Table 3 runs at 15000 rpm): the default of --rpm.
 DEFAULT_RPM = "15000"
@@ -18,8 +19,20 @@ DEFAULT_RPM = "15000"
 KNOWN_FMI = ("1", "2", "3")
 
 
+def _output_failure(out, e: OSError, doing: str) -> Exception:
+    """One line naming --out and why: a ``UserError`` when the path is the cause (``PATH_ERRNOS``:
+    no such directory, no permission, a read-only file system ...), else an ``EnvironmentFailure``
+    (a full disk)."""
+    text = f"--out {out}: {doing}: {e.strerror or e}"
+    return UserError(text) if e.errno in PATH_ERRNOS else EnvironmentFailure(text)
+
+
 def check_out(text: str) -> Path:
-    """``--out``: a file name ending in .fmu in an existing writable directory, not a directory itself."""
+    """``--out``: a file name ending in .fmu in an existing writable directory, not a directory itself.
+    Writable is tried, not assumed: the temporary file the archive is written to is created and
+    removed there (``fmu.check_writable``), before any work."""
+    from ..engine import fmu
+
     if not text or text.endswith(("/", os.sep)):
         raise UserError(f"--out must name a file ending in .fmu, got {text!r}")
     out = Path(text)
@@ -34,6 +47,10 @@ def check_out(text: str) -> Path:
         raise UserError(f"--out {text}: the directory {parent} is not writable")
     if out.exists() and not out.is_file():
         raise UserError(f"--out {text} exists and is not a regular file")
+    try:
+        fmu.check_writable(out)
+    except OSError as e:
+        raise _output_failure(text, e, f"cannot create a file in {parent}") from None
     return out
 
 
@@ -60,6 +77,8 @@ def cmd_export_fmu(args) -> int:
         summary = fmu.export(cfg, rpm, out, version, args.co_simulation)
     except analysis.EquilibriumFailure as e:
         raise NumericalFailure(f"export-fmu: no start values: {e}", {"converged": False}) from None
+    except fmu.OutputError as e:  # the file system refused the archive after the check (full, or changed)
+        raise _output_failure(out, e, "cannot write the FMU") from None
     if args.json:
         print_json(summary)
     else:

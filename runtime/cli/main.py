@@ -3,7 +3,8 @@
 Exit status: 0 success; 2 a user error (one line on stderr, nothing on stdout, no
 files); 3 a numerical failure (one line on stderr; with --json the object is still
 printed, with "converged": false on what failed); 4 an environment failure (disk full,
-compiler crashed, scheduler unreachable; one line); 130 interrupted.
+compiler crashed, scheduler unreachable; one line); 130 interrupted (SIGINT), 143
+terminated (SIGTERM), 129 hung up (SIGHUP): one line, no result on stdout.
 """
 
 from __future__ import annotations
@@ -16,9 +17,10 @@ import warnings
 from pathlib import Path
 
 from ..engine import errors
-from ..engine.errors import BadRequest, ConfigError, EnvironmentFailure, SettingError, Terminated
-from .common import (EXIT_ENVIRONMENT, EXIT_NUMERIC, EXIT_USER, NumericalFailure, Parser, UserError, one_line,
-                     print_json, read_config, writable_dir)
+from ..engine.errors import BadRequest, ConfigError, EnvironmentFailure, HungUp, SettingError, Terminated
+from .common import (EXIT_ENVIRONMENT, EXIT_NUMERIC, EXIT_USER, NumericalFailure, Parser, PlausibilityWarning,
+                     UserError, one_line, print_json, read_config, warn_implausible, writable_dir,
+                     writing)
 
 
 def cmd_generate(args) -> int:
@@ -53,10 +55,8 @@ def cmd_compare_paper(args) -> int:
 
     out = writable_dir(Path(args.out))
     comparison = compare()
-    try:
+    with writing(out):
         path = write_report(out, comparison)
-    except OSError as e:
-        raise UserError(f"--out {out}: {e.strerror or e}") from None
     counts = {}
     for d in comparison.disagreements:
         counts[d.verdict] = counts.get(d.verdict, 0) + 1
@@ -90,24 +90,94 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _say(text: str) -> None:
+    """One line on stderr.  A stderr that cannot be written (/dev/full, a closed pipe) does not
+    change the exit status: the line is lost, and stderr becomes /dev/null so that Python's own
+    flush at exit does not fail again (exit 120)."""
+    try:
+        print(text, file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        sys.stderr = open(os.devnull, "w")
+
+
+def _stdout_to_devnull() -> None:
+    """Standard output on /dev/null, so that Python's flush at exit fails no second time."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # (pytest's captured stdout has no descriptor)
+        sys.stdout = open(os.devnull, "w")
+
+
+def _closed_streams() -> list[str]:
+    """Standard streams (fds 0-2) closed at start (``>&-``), each reopened on /dev/null so that no
+    file of ours takes its number (a library written through "stdout"); their names."""
+    closed = []
+    for fd, name in ((0, "standard input"), (1, "standard output"), (2, "standard error")):
+        try:
+            os.fstat(fd)
+        except OSError:
+            null = os.open(os.devnull, os.O_RDWR)
+            if null != fd:
+                os.dup2(null, fd)
+                os.close(null)
+            closed.append(name)
+    if "standard error" in closed or sys.stderr is None:
+        sys.stderr = open(os.devnull, "w")  # print(file=None) would write to stdout
+    return closed
+
+
 def main(argv=None) -> int:
+    closed = _closed_streams()
+    if "standard output" in closed or sys.stdout is None:
+        _say("autobal: environment failure: standard output is closed: nowhere to write the result")
+        return EXIT_ENVIRONMENT
     parser = build_parser()
     previous = _install_interrupt_handlers()
+    hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_unraisable(hook)
     try:
-        return _main(parser, argv)
+        code = _main(parser, argv)
+        try:
+            sys.stdout.flush()  # a result that cannot be written (/dev/full) is not a success
+        except BrokenPipeError:
+            _stdout_to_devnull()
+        except OSError as e:
+            _say(f"autobal: environment failure: cannot write the result to standard output: {e.strerror or e}")
+            _stdout_to_devnull()
+            return EXIT_ENVIRONMENT
+        return code
     finally:
         import signal
 
+        sys.unraisablehook = hook
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        if previous:  # the flag is this run's (a caller in the same process starts clean)
+            errors.interrupted.clear()
+            errors.interrupt_signal.clear()
+
+
+def _quiet_unraisable(hook):
+    """An interrupt raised while a finalizer or a C library's callback runs cannot propagate and
+    would be printed as "Exception ignored in ..." with a traceback; it is flagged (see
+    ``errors.interrupted``) and the run stops with its exit status, so drop the print."""
+
+    def quiet(unraisable):
+        if isinstance(unraisable.exc_value, KeyboardInterrupt) or errors.interrupted.is_set():
+            return
+        hook(unraisable)
+
+    return quiet
 
 
 def _numerical_errors() -> tuple:
     """The exceptions of a numerical failure outside the verbs' own checks.  Called only when an
     exception reaches that ``except`` clause, so ``--help`` never imports numpy."""
-    import numpy as np
-
-    return (np.linalg.LinAlgError, FloatingPointError, OverflowError, ZeroDivisionError)
+    try:
+        from numpy.linalg import LinAlgError
+    except Exception:  # numpy half-imported (an interrupt during its import): none of its errors was raised
+        return (FloatingPointError, OverflowError, ZeroDivisionError)
+    return (LinAlgError, FloatingPointError, OverflowError, ZeroDivisionError)
 
 
 def _main(parser, argv) -> int:
@@ -117,56 +187,76 @@ def _main(parser, argv) -> int:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
-                _plausibility(args)
-                return args.func(args)
+                try:
+                    _check_scheduler(args)
+                    _plausibility(args)
+                    code = args.func(args)
+                except BaseException as e:
+                    # a library (CasADi, IPOPT, dask) may turn an interrupt into its own error: the interrupt wins
+                    if errors.interrupted.is_set() and not isinstance(e, KeyboardInterrupt):
+                        errors.raise_if_interrupted()
+                    raise
+                errors.raise_if_interrupted()  # swallowed somewhere on the way: still no success
+                return code
             finally:
                 seen = set()
                 refused = isinstance(sys.exc_info()[1], (UserError, ConfigError, SettingError, BadRequest))
-                for w in caught:
+                # an interrupted run says one line: no warning (not even the ResourceWarning of a file
+                # an import was reading when the signal came)
+                stopped = isinstance(sys.exc_info()[1], KeyboardInterrupt) or errors.interrupted.is_set()
+                for w in caught if not stopped else ():
                     if refused and issubclass(w.category, PlausibilityWarning):
                         continue  # a refused request gets its one line only
                     text = one_line(w.message)
                     if text not in seen:  # one line per distinct warning
                         seen.add(text)
-                        print(f"autobal: warning: {text}", file=sys.stderr)
+                        _say(f"autobal: warning: {text}")
     except (UserError, ConfigError, SettingError, BadRequest) as e:
-        print(f"autobal: error: {one_line(e)}", file=sys.stderr)
+        _say(f"autobal: error: {one_line(e)}")
         return EXIT_USER
     except EnvironmentFailure as e:
-        print(f"autobal: environment failure: {one_line(e)}", file=sys.stderr)
+        _say(f"autobal: environment failure: {one_line(e)}")
         return EXIT_ENVIRONMENT
     except NumericalFailure as e:
         if e.payload is not None:
             print_json(e.payload)
-        print(f"autobal: numerical failure: {one_line(e)}", file=sys.stderr)
+        _say(f"autobal: numerical failure: {one_line(e)}")
         return EXIT_NUMERIC
+    except HungUp:  # (before the clause below, which may import numpy: not while an interrupt propagates)
+        _say("autobal: hung up")
+        return 129
+    except Terminated:
+        _say("autobal: terminated")
+        return 143
+    except KeyboardInterrupt:
+        _say("autobal: interrupted")
+        return 130
     except _numerical_errors() as e:
         if getattr(args, "json", False):  # with --json an exit 3 always prints an object
             print_json(_failure_payload(args, e))
-        print(f"autobal: numerical failure: {type(e).__name__}: {one_line(e)} (the parameters may be far outside "
-              "the model's range)", file=sys.stderr)
+        _say(f"autobal: numerical failure: {type(e).__name__}: {one_line(e)} (the parameters may be far outside "
+             "the model's range)")
         return EXIT_NUMERIC
-    except Terminated:
-        print("autobal: terminated", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:
-        print("autobal: interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:  # the reader stopped early (`autobal ... | head`): not a failure of ours
-        try:
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
-        except OSError:
-            pass
+        _stdout_to_devnull()
         return 0
     except OSError as e:  # the machine: disk full, I/O error, a file system that refuses
-        where = f" ({e.filename})" if getattr(e, "filename", None) else ""
-        print(f"autobal: environment failure: {one_line(e.strerror or e)}{one_line(where)}", file=sys.stderr)
+        where = f" ({one_line(e.filename)})" if getattr(e, "filename", None) else ""
+        _say(f"autobal: environment failure: {one_line(e.strerror or e)}{where}")
         return EXIT_ENVIRONMENT
 
 
+def _check_scheduler(args) -> None:
+    """--scheduler means a dask cluster: with another executor it would be silently ignored."""
+    if getattr(args, "scheduler", None) is not None and getattr(args, "executor", None) != "dask":
+        raise UserError(f"--scheduler needs --executor dask (got --executor {getattr(args, 'executor', None)}); "
+                        "add --executor dask or drop --scheduler")
+
+
 def _install_interrupt_handlers() -> dict:
-    """SIGINT raises KeyboardInterrupt and SIGTERM ``Terminated``, and both flag ``errors.interrupted``
-    (see there).  Returns the previous handlers, for ``main`` to restore."""
+    """SIGINT raises KeyboardInterrupt, SIGTERM ``Terminated`` and SIGHUP ``HungUp`` (so that the
+    cleanup runs: the pool's workers, the private library copy), and each flags
+    ``errors.interrupted`` (see there).  Returns the previous handlers, for ``main`` to restore."""
     import signal
     import threading
 
@@ -178,10 +268,11 @@ def _install_interrupt_handlers() -> dict:
     def handler(signum, frame):
         errors.interrupt_signal.append(signum)
         errors.interrupted.set()
-        raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+        raise errors.interrupt_for(signum)
 
+    handler._autobal_stop = True  # recognised by errors.deferred_interrupts
     old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in errors.stop_signals():
         if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup and the like stay in force
             old[sig] = signal.signal(sig, handler)
     return old
@@ -218,12 +309,17 @@ def cmd_cache(args) -> int:
     """``cache list``: every artifact directory with its size; ``cache clean``: remove them all
     (and stale staging directories), leaving the cache root itself and anything else in it."""
     from ... import files
-    from ..engine.cache import cache_dir, secure_root
+    from ..engine.cache import cache_dir, cache_root, secure_root
 
-    root = secure_root()
+    exists = secure_root(create=False) is not None  # checked; a missing cache is listed empty, not created
+    root = cache_root()
     rows, removed, kept = [], 0, 0
-    for sub in ("src", "bin"):
-        d = cache_dir(sub)  # also removes the staging directories of killed builds
+    for sub in ("src", "bin") if exists else ():
+        d = cache_dir(sub, create=False, clean_staging=False)
+        if d is None:
+            continue
+        if args.action == "clean":
+            removed += len(files.remove_stale_staging(d))  # the staging directories of killed builds
         for entry in sorted(os.scandir(d), key=lambda e: e.name):
             path = Path(entry.path)
             if args.action == "clean":
@@ -261,10 +357,6 @@ def _add_cache_command(sub) -> None:
 # -- plausibility ------------------------------------------------------------------------------------
 
 
-class PlausibilityWarning(UserWarning):
-    """A value far outside this field's usual ranges (a unit slip?); an error with --strict."""
-
-
 def _add_strict(sub) -> None:
     for parser in sub.choices.values():
         if any("--config" in a.option_strings for a in parser._actions):
@@ -288,14 +380,7 @@ def _plausibility(args) -> None:
             rpms.append(float(getattr(args, name, None)))
         except (TypeError, ValueError):
             pass
-    from ..engine import config as config_mod
-    from .common import MAX_RPM  # a speed beyond it is the verb's error to report
-
-    problems = config_mod.implausible(cfg, [r for r in rpms if 0 <= r <= MAX_RPM])
-    if problems and args.strict:
-        raise UserError(f"{problems[0]} (refused under --strict)")
-    for text in problems:
-        warnings.warn(f"{text}; --strict makes this an error", PlausibilityWarning)
+    warn_implausible(cfg, rpms, args.strict)
 
 
 # -- --version, config, option help --------------------------------------------------------------------

@@ -12,9 +12,25 @@ import sys
 import time
 from pathlib import Path
 
-from .common import MAX_RPM, NumericalFailure, UserError, parse_rpm, print_json, read_config, writable_dir
+from .common import (MAX_RPM, NumericalFailure, UserError, parse_rpm, print_json, read_config, warn_implausible,
+                     writable_dir, writing)
 
 BRANCHES = ("balanced", "merged", "opposed", "all", "none")
+
+
+def _checked(check, *args):
+    """``check(*args)``, an engine check (``config.check_*``), its ``ValueError`` as a ``UserError``:
+    the command line and the Python API refuse the same values with the same words."""
+    try:
+        return check(*args)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def _strict_speeds(args, cfg, rpms) -> None:
+    """--strict (``main._plausibility``) for speeds that are not in --rpm, --rpm-from or --rpm-to: a
+    speed profile's, a branches range.  Warns without --strict, as the others."""
+    warn_implausible(cfg, rpms, getattr(args, "strict", False))
 
 
 def _emit(args, payload: dict, text: str) -> None:
@@ -36,11 +52,13 @@ def _check_converged(result_solutions, where: str, payload: dict):
 
 
 def cmd_equilibrium(args) -> int:
-    from ..engine.rotor import Rotor
+    from ..engine import analysis
+    from ..engine.results import Equilibria
 
     cfg = read_config(args.config)
     rpm = parse_rpm(args.rpm)
-    result = Rotor(cfg).equilibria(rpm, args.branch)  # BadRequest: exit 2 in cli.main
+    # Rotor.equilibria, with the search's progress bar on stderr when that is a terminal (BadRequest: exit 2)
+    result = Equilibria.from_dict(analysis.equilibrium_set(cfg, rpm, args.branch, progress=sys.stderr.isatty()))
     payload = result.to_dict()
     _check_converged(payload["solutions"], f"equilibrium at {rpm:g} rpm", payload)
     lines = [f"{rpm:g} rpm"]
@@ -85,9 +103,9 @@ def cmd_min_damping(args) -> int:
     from ..engine import analysis
     cfg = read_config(args.config)
     rpm = parse_rpm(args.rpm)
-    c_max = float(args.c_b_max)
-    if not (math.isfinite(c_max) and 0 < c_max <= 1e6):
-        raise UserError(f"--c-b-max must lie in (0, 1e6] kg/s, got {args.c_b_max}")
+    from ..engine.config import check_c_b_max
+
+    c_max = _checked(check_c_b_max, args.c_b_max, "--c-b-max")
     try:
         res = analysis.min_damping(cfg, rpm, c_max)
     except analysis.EquilibriumFailure as e:
@@ -130,10 +148,9 @@ def cmd_sweep(args) -> int:
     result = Sweep(tuple(Equilibria.from_dict(pt) for pt in points))
     payload = result.to_dict()
     if out_dir is not None:
-        try:
+        with writing(out_dir):
+            out_dir.mkdir(parents=True, exist_ok=True)
             payload["netcdf"] = str(result.to_netcdf(out_dir / "sweep.nc"))
-        except OSError as e:
-            raise UserError(f"--out {out_dir}: {e.strerror or e}") from None
     if ends is not None:
         payload["branches"] = ends
     bad = [(pt["rpm"], s) for pt in points for s in pt["solutions"] if not s["converged"]]
@@ -153,30 +170,20 @@ def cmd_sweep(args) -> int:
 
 
 def parse_events(text: str | None, t_end: float, cfg) -> list:
-    from ..engine.simulate import Event
+    """--events TIME:BLADE,... as ``Event``s, checked by the engine's rules (``simulate.check_events``)."""
+    from ..engine.simulate import check_events
 
     if not text:
         return []
-    events, seen = [], set(cfg.structure.missing)
-    n_b = cfg.get("blades", "count")
+    pairs = []
     for item in text.split(","):
         item = item.strip()
         try:
             t_s, b_s = item.split(":")
-            t, b = float(t_s), int(b_s)
+            pairs.append((float(t_s), int(b_s)))
         except ValueError:
             raise UserError(f"--events: {item!r} is not TIME:BLADE (e.g. 0.5:3)") from None
-        if not (math.isfinite(t) and 0.0 <= t <= t_end):
-            raise UserError(f"--events: time {t:g} s outside [0, {t_end:g}]")
-        if not 1 <= b <= n_b:
-            raise UserError(f"--events: blade {b} outside 1..{n_b}")
-        if b in seen:
-            raise UserError(f"--events: blade {b} is lost twice (or already missing)")
-        seen.add(b)
-        events.append(Event(t, b))
-    if len(seen) == n_b:
-        raise UserError("--events: that would remove every blade")
-    return sorted(events, key=lambda e: e.time)
+    return _checked(check_events, pairs, t_end, cfg, "--events")
 
 
 TIMESERIES_FORMATS = ("npz", "csv", "netcdf")
@@ -199,12 +206,13 @@ def cmd_simulate(args) -> int:
         raise UserError("--rpm is not used with --speed-profile (the run starts at the profile's first speed)")
     if args.rpm is None and profile is None and motor is None:
         raise UserError("simulate needs --rpm (or --speed-profile, or --drive to start from rest)")
+    from ..engine.config import check_ball_angles, check_rtol, check_t_end
+
     rpm = profile.start_rpm if profile is not None else (parse_rpm(args.rpm) if args.rpm is not None else 0.0)
-    t_end = float(args.t_end)
-    if not (math.isfinite(t_end) and 1e-4 <= t_end <= 1e4):
-        raise UserError(f"--t-end must lie in [1e-4, 1e4] s, got {args.t_end}")
-    if not (math.isfinite(args.rtol) and 1e-13 <= args.rtol <= 1e-2):
-        raise UserError(f"--rtol must lie in [1e-13, 1e-2], got {args.rtol}")
+    t_end = _checked(check_t_end, args.t_end, "--t-end")
+    _checked(check_rtol, args.rtol, "--rtol")
+    if profile is not None:
+        _strict_speeds(args, cfg, [profile.start_rpm, profile.max_rpm(t_end)])
     events = parse_events(args.events, t_end, cfg)
     balls = None
     if args.ball_angles is not None:
@@ -212,8 +220,10 @@ def cmd_simulate(args) -> int:
             balls = [float(v) for v in args.ball_angles.split(",")]
         except ValueError:
             raise UserError(f"--ball-angles must be comma-separated degrees, got {args.ball_angles!r}") from None
-        if len(balls) != cfg.structure.n_balls or not all(math.isfinite(v) for v in balls):
-            raise UserError(f"--ball-angles needs {cfg.structure.n_balls} finite angles, got {args.ball_angles!r}")
+        balls = _checked(check_ball_angles, cfg, balls, "--ball-angles")
+    top = profile.max_rpm(t_end) if profile is not None else (max(motor.top_rpm, rpm) if motor is not None else rpm)
+    n_states = 2 * analysis.model_of(cfg.structure).n_dof + (motor is not None)
+    _checked(sim.check_grid, t_end, sim.grid_step(top, 40), n_states, top, 40)  # before the equilibrium
     out_dir = writable_dir(Path(args.out)) if args.out else None
     if args.format not in TIMESERIES_FORMATS:
         raise UserError(f"--format must be one of {', '.join(TIMESERIES_FORMATS)}, got {args.format!r}")
@@ -262,10 +272,8 @@ def cmd_simulate(args) -> int:
     payload.update({"integrator": integrator, "rtol": args.rtol, "wall_time_s": wall, "n_rhs": sum(ph.n_rhs for ph in phases),
                     "n_jacobian": sum(ph.n_jac for ph in phases)})
     if out_dir is not None:
-        try:
+        with writing(out_dir):
             payload["timeseries"] = str(result.write(out_dir, args.format))
-        except OSError as e:
-            raise UserError(f"--out {out_dir}: {e.strerror or e}") from None
     lines = [f"{ph['t_start']:.3f}-{ph['t_end']:.3f} s  lost {ph['blades_lost']}  peak {ph['peak_bearing_load_N']:.1f} N  "
              + (f"at {ph['rpm_at_peak']:.0f} rpm  " if "rpm_at_peak" in ph else "") +
              f"final {ph['final_bearing_load_N']:.2f} N  balls {ph['final_ball_angles_deg']}" for ph in payload["phases"]]
@@ -409,9 +417,13 @@ def cmd_branches(args) -> int:
 
     cfg = read_config(args.config)
     if args.param == "rpm":
+        if args.rpm is not None:
+            raise UserError("--rpm is not used with --param rpm: the speed is the continuation parameter "
+                            "(its range is --from and --to)")
         a, b = parse_rpm(args.from_value, "--from"), parse_rpm(args.to_value, "--to")
         if min(a, b) <= 0:
             raise UserError("the speed range must be above 0 rpm")
+        _strict_speeds(args, cfg, [a, b])
         rpm = None
     else:
         try:
@@ -427,6 +439,10 @@ def cmd_branches(args) -> int:
             raise UserError("--rpm must be > 0")
     if a == b:
         raise UserError("--from and --to must differ")
+    try:  # the engine's checks of the parameter and its range, before any output
+        brm.Parameter(cfg, args.param, rpm).check_range(a, b)
+    except ValueError as e:
+        raise UserError(str(e)) from None
     if args.plot:
         writable_dir(Path(args.plot).parent, "--plot")
     bar = None
@@ -468,10 +484,8 @@ def cmd_paper(args) -> int:
     from ..studies.report import headline_text
 
     out = writable_dir(Path(args.out))
-    try:
+    with writing(out):
         result = run_paper(out, fine=args.fine, executor=args.executor)
-    except OSError as e:
-        raise UserError(f"--out {out}: {e.strerror or e}") from None
     print(headline_text(result["rows"]))
     print(f"\nreport: {result['report']['report.md']} (and report.html); figures in {out}/")
     return 0
@@ -516,7 +530,8 @@ def add_commands(sub) -> None:
                                                          "resisting, 0)")
     s.add_argument("--t-end", required=True, type=float)
     s.add_argument("--events", help='e.g. "0.5:3,2.0:4" (time in s : blade number)')
-    s.add_argument("--ball-angles", help="initial ball angles in degrees, e.g. 90,270")
+    s.add_argument("--ball-angles", help="initial ball angles in degrees, e.g. 90,270 or -90,90 (as "
+                                         "--ball-angles -90,90 or --ball-angles=-90,90)")
     s.add_argument("--out", help="directory for the time series")
     s.add_argument("--format", default="npz", help="time series file: npz (default), csv or netcdf (an xarray "
                                                    "Dataset with units, timeseries.nc)")

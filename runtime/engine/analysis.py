@@ -14,7 +14,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import equilibrium as eqm
-from .config import Config
+from .config import BRANCHES, EXECUTORS, Config, check_c_b_max, check_choice, check_rpm
 from .errors import BadRequest
 from .results import Serializable
 from .loader import load_model as load
@@ -69,8 +69,12 @@ def solution_dict(model, p, eq: eqm.Equilibrium) -> dict:
     return out
 
 
-def equilibrium_set(cfg: Config, rpm: float, branch: str = "all") -> dict:
-    """{"rpm", "solutions": [...], "absent": [...]} for one speed (interface ``equilibrium``)."""
+def equilibrium_set(cfg: Config, rpm: float, branch: str = "all", progress: bool = False) -> dict:
+    """{"rpm", "solutions": [...], "absent": [...]} for one speed (interface ``equilibrium``).
+
+    ``progress``: the search's tqdm bar on stderr once it runs a while (``equilibrium.equilibria``)."""
+    rpm = check_rpm(rpm)
+    check_choice(branch, "branch", BRANCHES)
     st = cfg.structure
     model = model_of(st)
     p = cfg.parameters(rpm, st.present)
@@ -83,7 +87,7 @@ def equilibrium_set(cfg: Config, rpm: float, branch: str = "all") -> dict:
     elif rpm == 0:
         raise BadRequest("at 0 rpm the balls have no centrifugal force, so every ball angle is an equilibrium; "
                          "use a speed > 0 or [autobalancer] balls = 0")
-    eqs = eqm.equilibria(model, p, branch)
+    eqs = eqm.equilibria(model, p, branch, progress=progress)
     sols, absent = [], []
     for e in eqs:
         if not e.exists or e.q is None:
@@ -99,6 +103,7 @@ def equilibrium_set(cfg: Config, rpm: float, branch: str = "all") -> dict:
 
 def reference_equilibrium(cfg: Config, rpm: float):
     """(model, p, equilibrium, label): no-AB without balls, else balanced (opposed if none)."""
+    rpm = check_rpm(rpm)
     st = cfg.structure
     model = model_of(st)
     p = cfg.parameters(rpm, st.present)
@@ -195,6 +200,7 @@ def min_damping(cfg: Config, rpm: float, c_b_max: float = 1.0, rel_tol: float = 
     With 3+ balls the balanced states form a family: c_b* is the least c_b for which some
     member is transversally stable, and ``c_b_all_members`` the least for which all are.
     """
+    rpm, c_b_max = check_rpm(rpm), check_c_b_max(c_b_max)
     st = cfg.structure
     model = model_of(st)
     p = cfg.parameters(rpm, st.present)
@@ -239,6 +245,11 @@ def sweep(cfg: Config, rpms, branch: str = "all", executor: str = "process", sch
     process pool or on dask."""
     from .executor import run_pieces
 
+    check_choice(branch, "branch", BRANCHES)
+    check_choice(executor, "executor", EXECUTORS)
+    rpms = [check_rpm(r, "rpms") for r in rpms]
+    if not 1 <= len(rpms) <= 100_000:
+        raise BadRequest(f"rpms must hold 1 to 100000 speeds, got {len(rpms)}")
     if cfg.structure.n_balls == 0 and branch not in ("all", "none"):
         raise BadRequest(f"branch {branch!r} needs balls; this configuration has none")
     model_of(cfg.structure)  # generate / compile once, before the workers start

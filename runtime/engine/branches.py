@@ -38,7 +38,7 @@ import numpy as np
 
 from . import analysis
 from . import equilibrium as eqm
-from .config import Config, ConfigError
+from .config import NON_MODEL_SECTIONS, Config, ConfigError, check_rpm, check_value
 from .palc import Curve, Point
 from .results import Serializable
 
@@ -55,13 +55,23 @@ class Parameter:
 
     def __init__(self, cfg: Config, name: str, rpm: float | None):
         self.cfg, self.name = cfg, name
+        if not isinstance(name, str):
+            raise analysis.BadRequest(f"--param must be rpm or a config key such as blades.drag, got {name!r}")
         if name == "rpm":
+            if rpm is not None:
+                raise analysis.BadRequest("--rpm is not used with --param rpm: the speed is the continuation "
+                                          "parameter (give its range with --from and --to)")
             self.rpm = None
         else:
             if name in STRUCTURE_KEYS or "." not in name:
                 raise analysis.BadRequest(f"--param {name!r}: give rpm or a numeric config key such as blades.drag "
                                           "(structure keys need a new model)")
             section, key = name.split(".", 1)
+            if section in NON_MODEL_SECTIONS:
+                raise analysis.BadRequest(f"--param {name!r}: [{section}] keys ({NON_MODEL_SECTIONS[section]}) do not "
+                                          "enter the model's parameter vector, so every branch would be flat; "
+                                          "continue in rpm or a key of [hub], [bearing], [shaft], [blades] or "
+                                          "[autobalancer]")
             try:
                 value = cfg.get(section, key)
             except (KeyError, ConfigError):
@@ -70,8 +80,23 @@ class Parameter:
                 raise analysis.BadRequest(f"--param {name!r} is not a numeric key")
             if rpm is None:
                 raise analysis.BadRequest(f"--param {name} needs --rpm (the speed held fixed)")
-            self.rpm = float(rpm)
+            self.rpm = check_rpm(rpm, "--rpm")
+            if self.rpm == 0:
+                raise analysis.BadRequest("--rpm must be > 0 (at rest the balls have no centrifugal force)")
         self._p = lru_cache(maxsize=4096)(self._vector)
+
+    def check_range(self, lo, hi) -> tuple[float, float]:
+        """(lo, hi) as floats, each a usable value of the parameter: a speed in [0, MAX_RPM] rpm, or a
+        value the config accepts for the key (its range and cross-checks); they must differ."""
+        if self.rpm is None:
+            lo, hi = check_rpm(lo, "--from"), check_rpm(hi, "--to")  # fixed points need a speed > 0: 0 is skipped
+        else:
+            section, key = self.name.split(".", 1)
+            lo = check_value(self.cfg, section, key, lo, f"--from ({self.name})")
+            hi = check_value(self.cfg, section, key, hi, f"--to ({self.name})")
+        if lo == hi:
+            raise analysis.BadRequest("--from and --to must differ")
+        return lo, hi
 
     def _vector(self, value: float):
         if self.rpm is None:
@@ -336,11 +361,15 @@ def _on_branch(b: Branch, value: float, q, tracer: "_Tracer", tol: float = 1e-6)
 
 def trace(cfg: Config, param: str, lo: float, hi: float, rpm: float | None = None, starts: int = STARTS,
           progress=None) -> Result:
-    """Every fixed-point branch met in [lo, hi] of ``param`` (see the module docstring)."""
+    """Every fixed-point branch met in [lo, hi] of ``param`` (see the module docstring).
+
+    ``param``, ``lo``, ``hi`` and ``rpm`` are checked first (``Parameter``, ``Parameter.check_range``):
+    ``BadRequest``, a ``ValueError``, names what is not usable."""
+    par = Parameter(cfg, param, rpm)
+    lo, hi = par.check_range(lo, hi)
     if not hi > lo:
         lo, hi = min(lo, hi), max(lo, hi)
     model = analysis.model_of(cfg.structure)
-    par = Parameter(cfg, param, rpm)
     lay = eqm.Layout.of(model)
     values = np.linspace(lo, hi, max(2, starts))
     seeds, failed = [], 0

@@ -12,6 +12,7 @@ from __future__ import annotations
 import difflib
 import errno
 import math
+import numbers
 import os
 import re
 import stat
@@ -25,7 +26,7 @@ import numpy as np
 from ...files import read_fd
 from ...structure import Structure, StructureError
 from ...parameters import BLADE_PARAMETERS, GLOBAL_PARAMETERS
-from .errors import ConfigError
+from .errors import BadRequest, ConfigError
 
 
 # (section, key) -> (default, kind, check, range text)
@@ -37,6 +38,10 @@ MAX_MAGNITUDE = 1e15  # no SI value of this model comes near; beyond it the arit
 #: the eigenvalues are numerical noise; such a blade is as good as lost: name it in ``missing``.
 MAX_LENGTH_LOSS = 0.95
 SHOWN_CHARS = 60  # a key or value echoed in an error is cut to this many characters
+#: The largest drive torque (N m): a motor's stall torque, [drive] stall_torque, or any torque of a
+#: motor table.  This rotor's critical speed is passed with about 6 N m (docs/speed_profiles.md);
+#: far beyond, the speed runs away past ``MAX_RPM`` within the first milliseconds.
+MAX_DRIVE_TORQUE = 1e3
 
 
 @dataclass(frozen=True)
@@ -140,7 +145,7 @@ def _suggest(name: str, options) -> str:
 def _check_value(section: str, key: str, spec: Key, value):
     where = f"[{section}] {key}"
     if spec.kind == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
             raise ConfigError(f"{where} must be a number ({spec.range_text()}), got {_shown(value)}")
         try:
             value = float(value)
@@ -154,8 +159,9 @@ def _check_value(section: str, key: str, spec: Key, value):
             raise ConfigError(f"{where} = {value!r} is out of range: must be {spec.range_text()}")
         return value
     if spec.kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
             raise ConfigError(f"{where} must be an integer, got {_shown(value)}")
+        value = int(value)  # numpy integers too
         if value < spec.lo or (spec.hi is not None and value > spec.hi):
             raise ConfigError(f"{where} = {value!r} is out of range: must be {spec.range_text()}")
         return value
@@ -170,19 +176,22 @@ def _check_value(section: str, key: str, spec: Key, value):
             raise ConfigError(f"{where} = {_shown(value)} is not allowed: must be {spec.range_text()}")
         return value
     if spec.kind == "blade_list":
-        if not isinstance(value, list) or any(isinstance(b, bool) or not isinstance(b, int) for b in value):
+        if not isinstance(value, (list, tuple)) or any(isinstance(b, (bool, np.bool_)) or not isinstance(b, numbers.Integral)
+                                                       for b in value):
             raise ConfigError(f"{where} must be a list of blade numbers, got {_shown(value)}")
-        return tuple(value)
+        return tuple(int(b) for b in value)
     if spec.kind == "length_loss":
         if not isinstance(value, dict):
             raise ConfigError(f"{where} must be a table of blade number -> fraction, got {_shown(value)}")
         out = {}
         for k, v in value.items():
+            if isinstance(k, numbers.Integral) and not isinstance(k, (bool, np.bool_)) and abs(int(k)) < 10 ** 6:
+                k = str(int(k))  # the Python API's int keys: as the digits a TOML file has
             if not (isinstance(k, str) and re.fullmatch(r"-?(0|[1-9][0-9]*)", k, flags=re.ASCII) and len(k) <= 6):
                 raise ConfigError(f"{where} has a key {_shown(k)} that is not a blade number (write it as digits, "
                                   'e.g. "2")')
             blade = int(k)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1:
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or not 0 <= v < 1:
                 raise ConfigError(f"{where} [{k}] = {_shown(v)} is out of range: must be a fraction in [0, 1)")
             if v > MAX_LENGTH_LOSS:
                 raise ConfigError(f"{where} [{k}] = {v!r} leaves a stub shorter than {1 - MAX_LENGTH_LOSS:.0%} of the "
@@ -280,11 +289,15 @@ def merge(base: Config, doc: dict) -> Config:
         raise ConfigError("a config must be a TOML table of sections")
     values = {s: dict(keys) for s, keys in base.values.items()}
     for section, keys in doc.items():
+        if not isinstance(section, str):
+            raise ConfigError(f"section names must be strings (one of {', '.join(SCHEMA)}), got {_shown(section)}")
         if section not in SCHEMA:
             raise ConfigError(f"unknown section [{_name(section)}]{_suggest(section, SCHEMA)}")
         if not isinstance(keys, dict):
             raise ConfigError(f"[{section}] must be a table, got {_shown(keys)}")
         for key, value in keys.items():
+            if not isinstance(key, str):
+                raise ConfigError(f"[{section}] key names must be strings, got {_shown(key)}")
             if key not in SCHEMA[section]:
                 raise ConfigError(f"unknown key [{section}] {_name(key)}{_suggest(key, SCHEMA[section])}")
             values[section][key] = _check_value(section, key, SCHEMA[section][key], value)
@@ -298,6 +311,9 @@ def _cross_checks(cfg: Config) -> None:
     if not ab["ball_diameter"] < ab["track_radius"]:
         raise ConfigError(f"[autobalancer] ball_diameter = {ab['ball_diameter']!r} is out of range: "
                           f"must be below track_radius = {ab['track_radius']!r}")
+    if cfg["drive"]["stall_torque"] > MAX_DRIVE_TORQUE:
+        raise ConfigError(f"[drive] stall_torque = {cfg['drive']['stall_torque']!r} is out of range: must be at most "
+                          f"{MAX_DRIVE_TORQUE:g} N m (MAX_DRIVE_TORQUE)")
     n_b = cfg["blades"]["count"]
     for b in cfg["blades"]["length_loss"]:
         if not 1 <= b <= n_b:
@@ -429,6 +445,9 @@ def from_text(text: str, where: str = "") -> Config:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{where}not valid TOML: {e}") from None
+    except RecursionError:
+        raise ConfigError(f"{where}not a usable config: values are nested too deeply (arrays or tables inside each "
+                          "other thousands of levels deep)") from None
     return merge(defaults(), doc)
 
 
@@ -436,4 +455,104 @@ def from_dict(doc: dict) -> Config:
     """The configuration of ``doc``, a dict of TOML sections (checked like a file)."""
     if not isinstance(doc, dict):
         raise ConfigError(f"a configuration is a table of sections, not {type(doc).__name__}")
-    return merge(defaults(), doc)
+    try:
+        return merge(defaults(), doc)
+    except RecursionError:
+        raise ConfigError("not a usable config: values are nested too deeply") from None
+
+
+# -- request limits: the one set of checks the Python API and the command line share -------------------
+#
+# Each raises ``BadRequest`` (a ``ValueError``; exit 2 from the command line) naming the argument
+# ``name`` (the API's keyword, or the command line's option) and the allowed range.
+
+MAX_RPM = 1e6  # far beyond any rotor; keeps Omega^2 and Omega^4 terms finite
+T_END_RANGE = (1e-4, 1e4)  # s
+RTOL_RANGE = (1e-13, 1e-2)
+C_B_MAX_RANGE = (0.0, 1e6)  # kg/s, the upper end included, the lower one not
+EXECUTORS = ("serial", "process", "dask")
+BRANCHES = ("balanced", "merged", "opposed", "all", "none")
+
+
+def shown(value, limit: int = SHOWN_CHARS) -> str:
+    """``value`` as text for an error message, cut to ``limit`` characters."""
+    t = str(value)
+    return t if len(t) <= limit else f"{t[:limit]}... ({len(t)} characters)"
+
+
+def real(value, name: str) -> float:
+    """``value`` as a float: a real number (Python's or numpy's, not a bool or a string)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise BadRequest(f"{name} must be a number, got {shown(repr(value))}")
+    try:
+        return float(value)
+    except OverflowError:
+        raise BadRequest(f"{name} must be a finite number, got {shown(value)}") from None
+
+
+def _g(x: float) -> str:
+    """1e-13, 1e-4, 1e4, 1e6 rather than 0.0001, 10000, 1e+06."""
+    t = f"{x:g}"
+    if x and not -2 < math.log10(abs(x)) < 3 and math.log10(abs(x)).is_integer():
+        t = f"{'-' if x < 0 else ''}1e{int(math.log10(abs(x)))}"
+    return t
+
+
+def check_in(value, name: str, lo: float, hi: float, unit: str = "", open_low: bool = False) -> float:
+    """``value`` as a float in [lo, hi] ((lo, hi] with ``open_low``), finite."""
+    v = real(value, name)
+    if not (math.isfinite(v) and (lo < v if open_low else lo <= v) and v <= hi):
+        u = f" {unit}" if unit else ""
+        raise BadRequest(f"{name} must lie in {'(' if open_low else '['}{_g(lo)}, {_g(hi)}]{u}, got {shown(value)}")
+    return v
+
+
+def check_rpm(value, name: str = "rpm") -> float:
+    return check_in(value, name, 0.0, MAX_RPM, "rpm")
+
+
+def check_t_end(value, name: str = "t_end") -> float:
+    return check_in(value, name, *T_END_RANGE, "s")
+
+
+def check_rtol(value, name: str = "rtol") -> float:
+    return check_in(value, name, *RTOL_RANGE)
+
+
+def check_c_b_max(value, name: str = "c_b_max") -> float:
+    return check_in(value, name, *C_B_MAX_RANGE, "kg/s", open_low=True)
+
+
+def check_choice(value, name: str, choices) -> str:
+    if not isinstance(value, str) or value not in choices:
+        raise BadRequest(f"{name} must be one of {', '.join(choices)}, got {shown(repr(value))}")
+    return value
+
+
+def check_ball_angles(cfg: Config, angles, name: str = "ball_angles") -> list[float] | None:
+    """None, or ``cfg``'s number of balls of finite angles (deg) as floats."""
+    if angles is None:
+        return None
+    n = cfg.structure.n_balls
+    try:
+        values = [real(a, name) for a in angles]
+    except TypeError:
+        raise BadRequest(f"{name} must be a list of {n} angles in degrees, got {shown(repr(angles))}") from None
+    if len(values) != n or not all(math.isfinite(v) and abs(v) <= MAX_MAGNITUDE for v in values):
+        raise BadRequest(f"{name} needs {n} finite angles in degrees, got {shown(repr(angles))}")
+    return values
+
+
+#: Sections whose keys do not enter the model's parameter vector (``Config.parameters``).
+NON_MODEL_SECTIONS = {"drive": "the drive of simulate", "design": "the defaults of the design verb"}
+
+
+def check_value(cfg: Config, section: str, key: str, value, name: str | None = None) -> float:
+    """``value`` for [section] key, checked with the config's own rules (its range and the cross-checks)."""
+    name = name or f"{section}.{key}"
+    v = real(value, name)
+    try:
+        cfg.replace(**{f"{section}__{key}": v})
+    except ConfigError as e:
+        raise BadRequest(f"{name} = {shown(value)}: {e}") from None
+    return v

@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import equilibrium as eqm
+from . import errors
 from . import hopf as hp
 from .analysis import BadRequest, model_of
 from .config import Config
@@ -99,6 +100,17 @@ class Case:
 
     def config(self, cfg: Config) -> Config:
         return cfg.replace(blades__missing=list(self.missing), blades__length_loss={str(b): f for b, f in self.loss})
+
+
+def check_undamaged(cfg: Config) -> None:
+    """The design's rotor must be intact: the damage comes from its cases (each case replaces [blades]
+    missing and length_loss).  ``BadRequest`` naming the key of the config that is set (not the cases)."""
+    missing, loss = cfg.get("blades", "missing"), cfg.get("blades", "length_loss")
+    if missing or loss:
+        key = (f"[blades] missing = {list(missing)}" if missing else
+               "[blades] length_loss = {" + ", ".join(f'"{b}" = {f:g}' for b, f in sorted(loss.items())) + "}")
+        raise BadRequest(f"{key} in the config: design takes the damage from its cases (--cases or [design] cases) "
+                         "and needs the intact rotor; remove [blades] missing and length_loss from the config")
 
 
 def canonical(case: Case, n: int) -> Case:
@@ -249,6 +261,78 @@ class Problem:
         return self.bounds.get(v, VARIABLES[v][2])
 
 
+def check_bounds(cfg: Config, vary, bounds: dict, name: str = "bounds") -> dict:
+    """The bound interval of every varied variable (``bounds``, else its default), checked before
+    any work, so that the NLP (which keeps to its bounds) never evaluates a design the model does
+    not take.  Each interval must be finite with 0 < LO < HI, and each of its ends must be accepted
+    by the config's own checks for its key (``config.merge``: the key's range and the
+    cross-checks, e.g. ball_diameter < track_radius, the ball mass finite) with the variables not
+    varied at their config values and the other varied ones somewhere in their intervals (the
+    relation between two varied variables, D_b <= R_b, is a constraint of the NLP).  The track
+    lies within the hub: the upper bound of track_radius is at most [hub] radius (the paper's
+    track runs at the hub's radius, the top of the default interval; docs/design.md §3).
+
+    Returns {variable: (LO, HI)} of every varied variable; raises ``BadRequest`` naming ``name``
+    (the option or argument), the variable, the end and the limit."""
+    from itertools import product
+
+    from .config import SCHEMA, ConfigError, _check_value, real
+
+    vary = tuple(vary)
+    for v in vary:
+        if v not in VARIABLES:
+            raise BadRequest(f"design variable {v!r} is not one of {', '.join(VARIABLES)}")
+    for key in bounds:
+        if key not in VARIABLES:
+            raise BadRequest(f"{name}: {key!r} is not a design variable (one of {', '.join(VARIABLES)})")
+        if key not in vary:
+            raise BadRequest(f"{name} {key}: the variable is not varied")
+    iv, told = {}, {}
+    for v in vary:
+        given = v in bounds
+        told[v] = f"{name} {v}" if given else f"{name} {v} (the default {VARIABLES[v][2][0]:g}:{VARIABLES[v][2][1]:g})"
+        try:
+            lo, hi = bounds[v] if given else VARIABLES[v][2]
+        except (TypeError, ValueError):
+            raise BadRequest(f"{name} {v} must be a pair (LO, HI), got {bounds[v]!r}") from None
+        lo, hi = real(lo, f"{name} {v} low"), real(hi, f"{name} {v} high")
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+            raise BadRequest(f"{told[v]}: need finite 0 < LO < HI, got {lo:g}:{hi:g}")
+        iv[v] = (lo, hi)
+    order = sorted(vary, key=lambda u: u not in bounds)  # the bounds given first: the culprit, not a default
+    for v in order:  # each end in its key's own range first: the ends tried below as corners are then valid
+        for end, x in (("low", iv[v][0]), ("high", iv[v][1])):
+            try:
+                _check_value("autobalancer", v, SCHEMA["autobalancer"][v], x)
+            except ConfigError as e:
+                raise BadRequest(f"{told[v]}: the {end} end {x:g} {VARIABLES[v][1]} is outside the config's range "
+                                 f"({e})") from None
+    for v in order:  # then with the config's cross-checks
+        unit = VARIABLES[v][1]
+        others = [u for u in vary if u != v]
+        for end, x in (("low", iv[v][0]), ("high", iv[v][1])):
+            error = None
+            for corner in product(*(iv[u] for u in others)):  # the config's rules are monotone in each key
+                try:
+                    cfg.replace(**{f"autobalancer__{u}": c for u, c in zip(others, corner)}, **{f"autobalancer__{v}": x})
+                except ConfigError as e:
+                    error = e
+                    continue
+                error = None
+                break
+            if error is not None:
+                near = [u for u in others if u in str(error)]  # the varied keys the config's rule involves
+                within = " with " + " and ".join(f"{u} anywhere in {iv[u][0]:g}:{iv[u][1]:g}" for u in near) if near else ""
+                raise BadRequest(f"{told[v]}: the {end} end {x:g} {unit} is outside what the config accepts{within} "
+                                 f"({error})")
+    if "track_radius" in iv:
+        r_h = cfg.get("hub", "radius")
+        if iv["track_radius"][1] > r_h:
+            raise BadRequest(f"{told['track_radius']}: the high end {iv['track_radius'][1]:g} m is beyond the hub: "
+                             f"the ball track lies within [hub] radius = {r_h:g} m")
+    return iv
+
+
 def _physical(prob: Problem, x_scaled) -> dict:
     """Design-variable values (config units) from the scaled NLP variables (x / paper value)."""
     vals = {v: float(prob.cfg.get("autobalancer", v)) for v in VARIABLES}
@@ -344,12 +428,16 @@ class _Edges:
         return vals, d, ys
 
     def value(self, x):
+        if errors.interrupted.is_set():  # stopping: finite, cheap and never used (see ``solve_nlp``)
+            return np.zeros(len(self.tracked))
         _, _, ys = self._solve(x)
         if ys is None:
             return np.full(len(self.tracked), np.nan)
         return np.array([t.cm.system.rpm(y) for t, y in zip(self.tracked, ys)])
 
     def jacobian(self, x):
+        if errors.interrupted.is_set():
+            return np.zeros((len(self.tracked), len(self.prob.vary)))
         vals, d, ys = self._solve(x)
         if ys is None:
             return np.full((len(self.tracked), len(self.prob.vary)), np.nan)
@@ -397,6 +485,37 @@ def _callback(edges: _Edges):
             return self._jac
 
     return Edges("hopf_edges", (nx,), (nc, 1), edges.value)
+
+
+def _stop_callback(nx: int, ng: int):
+    """IPOPT's iteration callback: asks IPOPT to stop (User_Requested_Stop) once an interrupt is flagged."""
+    import casadi as ca
+
+    class Stop(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("stop_on_interrupt", {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i):
+            return "ret"
+
+        def get_sparsity_in(self, i):
+            n = {"x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "f": 1}.get(ca.nlpsol_out(i))
+            return ca.Sparsity.dense(n, 1) if n is not None else ca.Sparsity(0, 0)
+
+        def eval(self, arg):
+            return [1 if errors.interrupted.is_set() else 0]
+
+    return Stop()
 
 
 def solve_nlp(prob: Problem, cms: list, x0: np.ndarray, tracked: list, mass_cap: float | None = None):
@@ -456,9 +575,19 @@ def solve_nlp(prob: Problem, cms: list, x0: np.ndarray, tracked: list, mass_cap:
     nlp = {"x": x, "f": f, "g": ca.vertcat(*g)}
     opts = {"ipopt.hessian_approximation": "limited-memory", "ipopt.print_level": 0, "print_time": False,
             "ipopt.sb": "yes", "ipopt.bound_relax_factor": 0.0, "ipopt.tol": 1e-9, "ipopt.acceptable_tol": 1e-7, "ipopt.max_iter": 200}
+    stop = _stop_callback(nx, len(g))  # kept referenced while the solver lives: CasADi does not own it
+    opts["iteration_callback"] = stop
     solver = ca.nlpsol("design", "ipopt", nlp, opts)
-    sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    # Ctrl-C while IPOPT runs: a Python exception raised inside a callback would be swallowed by
+    # CasADi (a warning and a solver status, and the design went on to report a result), so the
+    # signal only flags the interrupt here; the callbacks return at once, the iteration callback
+    # stops IPOPT, and leaving the block raises the interrupt.  No interrupted solve is used.
+    with errors.deferred_interrupts():
+        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     st = solver.stats()
+    if st["return_status"] == "User_Requested_Stop":  # only our callback asks: an interrupt
+        errors.raise_if_interrupted()
+        raise KeyboardInterrupt()
     return (np.array(sol["x"]).ravel(), st, np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel(),
             np.array(sol["g"]).ravel(), names, edges.evals)
 
@@ -607,12 +736,21 @@ def _rounds(prob: Problem, cms: list, x_start, tracked: list, mass_cap, log) -> 
 
 
 def design(prob: Problem, log=None) -> dict:
-    """Solve the design problem; the JSON-ready result (see ``autobal design``)."""
+    """Solve the design problem; the JSON-ready result (see ``autobal design``).  The balanced
+    states solved on the way are kept for the run (``hopf.memo_states``): the scans ask for the
+    same speeds again."""
+    with hp.memo_states():
+        return _design(prob, log)
+
+
+def _design(prob: Problem, log=None) -> dict:
     t0 = time.perf_counter()
     n_balls = prob.cfg.get("autobalancer", "balls")
     if n_balls != 2:
         raise BadRequest(f"design needs [autobalancer] balls = 2 (got {n_balls}): one ball balances only where "
                          "gamma = 1, and 3 or more balance on a family (see docs/design.md)")
+    check_undamaged(prob.cfg)
+    check_bounds(prob.cfg, prob.vary, prob.bounds)  # before any work: the NLP keeps to the bounds
     cms = build_cases(prob, log)
     prob.built = cms
     t_cases = time.perf_counter() - t0
@@ -703,6 +841,7 @@ def design(prob: Problem, log=None) -> dict:
         if abs(lx) > tol or abs(val - lo) <= 1e-7 * hi or abs(val - hi) <= 1e-7 * hi:
             side = "lower" if abs(val - lo) < abs(val - hi) else "upper"
             active.append({"constraint": f"{side} bound", "variable": v, "value": val, "multiplier": float(lx)})
+    errors.raise_if_interrupted()  # never a result of an interrupted solve
     optimum = {"balls": 2, **{v: vals[v] for v in VARIABLES}, "ball_density": prob.cfg.get("autobalancer", "ball_density")}
     status = res["status"]
     base.update({

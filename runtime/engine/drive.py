@@ -35,8 +35,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .speed import RPM, ProfileError, read_pairs
-from .simulate import Phase, grid_step, integrate_phase, remove_blade
-from .tolerances import state_scale
+from .config import MAX_DRIVE_TORQUE
+from .simulate import Phase, check_grid, grid_step, integrate_phase, remove_blade
+from .tolerances import empty_phase, state_scale
 
 OMEGA_SCALE = 1e3  # rad/s: the characteristic magnitude of the speed state (absolute tolerance)
 
@@ -159,8 +160,9 @@ def parse_drive(spec: str, J_m: float, c_r: float) -> Motor:
             tau0, rpm0 = float(parts[0]), float(parts[1])
         except ValueError:
             raise ProfileError(f"--drive {spec!r}: TAU0 and RPM0 must be numbers") from None
-        if not (math.isfinite(tau0) and tau0 > 0):
-            raise ProfileError(f"--drive {spec!r}: TAU0 must be a finite torque > 0 N m, got {parts[0]}")
+        if not (math.isfinite(tau0) and 0 < tau0 <= MAX_DRIVE_TORQUE):
+            raise ProfileError(f"--drive {spec!r}: TAU0 must be a torque in (0, {MAX_DRIVE_TORQUE:g}] N m "
+                               f"(MAX_DRIVE_TORQUE), got {parts[0]}")
         if not (math.isfinite(rpm0) and 0 < rpm0 <= 1e6):
             raise ProfileError(f"--drive {spec!r}: RPM0 must lie in (0, 1e6] rpm, got {parts[1]}")
         return Motor(tau0, rpm0, J_m, c_r)
@@ -170,6 +172,15 @@ def parse_drive(spec: str, J_m: float, c_r: float) -> Motor:
         data = read_pairs(rest, "motor table", ("rpm", "N m"))
         if np.any(np.diff(data[:, 0]) <= 0) or data[0, 0] < 0:
             raise ProfileError(f"motor table {rest!r}: speeds must be >= 0 and increase strictly")
+        from .config import MAX_RPM
+
+        if data[-1, 0] > MAX_RPM:
+            raise ProfileError(f"motor table {rest!r}: speeds must lie in 0..{MAX_RPM:g} rpm")
+        bad = np.flatnonzero(np.abs(data[:, 1]) > MAX_DRIVE_TORQUE)
+        if bad.size:
+            raise ProfileError(f"motor table {rest!r}: torque {data[bad[0], 1]:g} N m at {data[bad[0], 0]:g} rpm is out "
+                               f"of range: every torque must lie in [-{MAX_DRIVE_TORQUE:g}, {MAX_DRIVE_TORQUE:g}] N m "
+                               "(MAX_DRIVE_TORQUE)")
         return Motor(J_m=J_m, c_r=c_r, table=(tuple(data[:, 0]), tuple(data[:, 1])), source=rest)
     raise ProfileError(f"--drive {spec!r}: unknown kind {kind!r}; use motor:TAU0:RPM0 or motor-table:FILE")
 
@@ -249,7 +260,9 @@ def simulate_driven(load_model, structure, p_of, x0, omega0: float, t_end: float
 
         direct.driver()  # SettingError now, before any phase
     events = sorted(events, key=lambda e: e.time)
-    dt = grid_step(max(motor.top_rpm, omega0 / RPM), points_per_rev)
+    top = max(motor.top_rpm, omega0 / RPM)
+    dt = grid_step(top, points_per_rev)
+    check_grid(t_end, dt, len(np.asarray(x0)) + 1, top, points_per_rev)
     phases: list[Phase] = []
     st, x, om, t0, lost = structure, np.asarray(x0, float), float(omega0), 0.0, []
     for k, t1 in enumerate([e.time for e in events] + [t_end]):
@@ -257,7 +270,7 @@ def simulate_driven(load_model, structure, p_of, x0, omega0: float, t_end: float
         p = p_of(model)
         driven = DrivenModel(model, motor)
         y = np.r_[x, om]
-        if t1 > t0:
+        if not empty_phase(t0, t1, dt):
             atol = rtol * np.r_[state_scale(model.coordinates), OMEGA_SCALE]
             if integrator == "lsoda":
                 t, ys, n_rhs, n_jac = integrate_phase(driven, p, y, t0, t1, dt, rtol, atol, progress=progress)
@@ -318,10 +331,16 @@ def motor_of(cfg, spec: str | None = None, J_m: float | None = None, c_r: float 
 
 def run_driven(cfg, x0, rpm0: float, t_end: float, events, motor: Motor, progress: bool = False,
                rtol: float = 1e-6, points_per_rev: int = 40, integrator: str | None = None) -> list[Phase]:
-    """The phases of a run of ``cfg`` driven by ``motor`` from state ``x0`` at ``rpm0``."""
+    """The phases of a run of ``cfg`` driven by ``motor`` from state ``x0`` at ``rpm0`` (the arguments
+    checked as ``simulate.run``'s)."""
     import sys
 
     from .analysis import model_of
+    from .config import check_rpm, check_rtol, check_t_end
+    from .simulate import check_events
+
+    rpm0, t_end, rtol = check_rpm(rpm0, "rpm"), check_t_end(t_end), check_rtol(rtol)
+    events = check_events(events, t_end, cfg)
 
     bar = None
     if progress:

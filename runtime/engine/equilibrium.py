@@ -32,6 +32,7 @@ decays faster than its own resolution (a per-mode tolerance, ``stability``).
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 from itertools import combinations_with_replacement, permutations
 
@@ -669,6 +670,58 @@ def patterns(n_balls: int) -> list[Pattern]:
 
 PATTERN_AMPLITUDES = 32  # signed hub amplitudes of the (a, psi) grid
 PATTERN_DIRECTIONS = 32  # directions in [0, 2 pi)
+PROGRESS_DELAY = 2.0  # s: a search's progress bar appears only once it has run this long
+
+
+class Progress:
+    """The progress of a fixed-point search: a tqdm bar on stderr (never stdout), shown once the
+    search has run ``PROGRESS_DELAY`` seconds, when ``enabled``; otherwise every call is a no-op.
+    Its steps are the balanced state, the pattern grid's directions, the Newton refinements and the
+    multistart's seeds; ``add`` grows the total as the later stages learn their size.  A ticker
+    thread redraws it every half second, so the elapsed time runs on through a long step (the
+    balanced state of a large model) and the bar appears on time."""
+
+    def __init__(self, enabled: bool, desc: str = "fixed points"):
+        self.bar = None
+        if enabled:
+            import threading
+
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=0, desc=desc, unit="step", file=sys.stderr, delay=PROGRESS_DELAY, leave=False)
+            self._lock, self._stop = threading.Lock(), threading.Event()
+            self._ticker = threading.Thread(target=self._tick, name="autobal-progress", daemon=True)
+            self._ticker.start()
+
+    def _tick(self):
+        while not self._stop.wait(0.5):
+            with self._lock:
+                self.bar.miniters = 0  # redraw even without a step (tqdm still waits for ``delay``)
+                self.bar.update(0)
+
+    def add(self, n: int) -> None:
+        if self.bar is not None:
+            with self._lock:
+                self.bar.total += int(n)
+
+    def step(self, n: int = 1) -> None:
+        if self.bar is not None:
+            with self._lock:
+                self.bar.update(n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self._stop.set()
+            self._ticker.join()
+            self.bar.close()
+            self.bar = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
 
 
 def _elastic_at(model, p, q, rows, z0, max_it: int = 25):
@@ -703,7 +756,8 @@ def _ray_in_c(model) -> bool:
     return direct.available()
 
 
-def pattern_states(model, p, lay: Layout, pat: Pattern, cl: Clamped | None = None) -> list[Equilibrium]:
+def pattern_states(model, p, lay: Layout, pat: Pattern, cl: Clamped | None = None,
+                   progress: Progress | None = None) -> list[Equilibrium]:
     """Every fixed point with the balls in ``pat`` (unclassified: branch "?").
 
     With the hub at a (cos psi, sin psi) and the balls in the pattern at psi, the ball rows
@@ -714,7 +768,10 @@ def pattern_states(model, p, lay: Layout, pat: Pattern, cl: Clamped | None = Non
     response is continued along each ray from the hub-clamped state (natural continuation in
     a: the blades' in-range sheet; their out-of-range roots are not followed, see
     ``tip_ratio``).  Completeness at this resolution is checked against the brute force of
-    the tests.  ``cl``: the hub-clamped rotor, if already solved (the rays start from it)."""
+    the tests.  ``cl``: the hub-clamped rotor, if already solved (the rays start from it);
+    ``progress``: a ``Progress`` that counts the directions (the caller has them in its total)
+    and the Newton refinements (added to the total here, once the grid has them)."""
+    progress = progress or Progress(False)
     cl = clamped_rotor(model, p, lay) if cl is None else cl
     el = lay.elastic
     L = max(float(p[i]) for i, n in enumerate(model.parameter_names) if n.startswith("L_")) \
@@ -747,8 +804,9 @@ def pattern_states(model, p, lay: Layout, pat: Pattern, cl: Clamped | None = Non
                     break
                 Z[i, j] = z
                 F[i, j] = model.static_residual(q, p)[lay.hub]
+        progress.step()
     F_next = np.roll(F, -1, axis=0)  # the row after the last direction is the first
-    out = []
+    seeds = []
     n = len(psis)
     for i in range(n):
         for j in range(len(amps) - 1):
@@ -764,9 +822,14 @@ def pattern_states(model, p, lay: Layout, pat: Pattern, cl: Clamped | None = Non
             q[lay.hub] = amps[jj] * np.array([math.cos(psi), math.sin(psi)])
             q[el] = Z[ii, jj]
             q[lay.balls] = psi + pat.offsets
-            e = _finish(model, p, "?", q, lay)
-            if e.converged:
-                out.append(e)
+            seeds.append(q)
+    progress.add(len(seeds))
+    out = []
+    for q in seeds:
+        e = _finish(model, p, "?", q, lay)
+        progress.step()
+        if e.converged:
+            out.append(e)
     return out
 
 
@@ -869,10 +932,12 @@ def _sorted(eqs: list[Equilibrium], lay: Layout) -> list[Equilibrium]:
                                       if e.q is not None else ()))
 
 
-def _pattern_branch(model, p, lay: Layout, name: str) -> list[Equilibrium]:
+def _pattern_branch(model, p, lay: Layout, name: str, progress: Progress | None = None) -> list[Equilibrium]:
     """The states of one named branch ("merged", "opposed") from its pattern curves."""
     k = {"merged": lay.n_balls, "opposed": 1}[name]
-    found = pattern_states(model, p, lay, Pattern(lay.n_balls, k))
+    if progress is not None:
+        progress.add(PATTERN_DIRECTIONS)
+    found = pattern_states(model, p, lay, Pattern(lay.n_balls, k), progress=progress)
     out = []
     for e in found:
         e.branch = classify(e.q, lay)
@@ -881,8 +946,12 @@ def _pattern_branch(model, p, lay: Layout, name: str) -> list[Equilibrium]:
     return _sorted(_dedupe(out, lay), lay)
 
 
-def equilibria(model, p, branch: str = "balanced", grid: int = 6) -> list[Equilibrium]:
-    """The fixed points of ``branch`` ("none", "balanced", "merged", "opposed" or "all")."""
+def equilibria(model, p, branch: str = "balanced", grid: int = 6, progress: bool = False) -> list[Equilibrium]:
+    """The fixed points of ``branch`` ("none", "balanced", "merged", "opposed" or "all").
+
+    ``progress``: show the searches of the pattern branches ("merged", "opposed", "all") as a tqdm
+    bar on stderr once they run longer than ``PROGRESS_DELAY`` (the caller decides, as for
+    ``simulate.run``: the command line asks when stderr is a terminal)."""
     lay = Layout.of(model)
     if lay.n_balls == 0:
         return [_finish(model, p, "none", np.zeros(lay.n_dof), lay)]
@@ -893,28 +962,35 @@ def equilibria(model, p, branch: str = "balanced", grid: int = 6) -> list[Equili
     if branch in ("merged", "opposed"):
         if branch == "opposed" and lay.n_balls != 2:
             return [Equilibrium("opposed", None, None, False, note="needs exactly two balls")]
-        return _pattern_branch(model, p, lay, branch) or [Equilibrium(
+        with Progress(progress, f"{branch} states") as bar:
+            found = _pattern_branch(model, p, lay, branch, bar)
+        return found or [Equilibrium(
             branch, None, None, False, note=f"no {branch} state in the model's range: the pattern's (a, psi) grid has no "
                                             "zero of the hub rows (see docs/fixed_points.md, Section 4)")]
     if branch == "all":
-        return all_equilibria(model, p, lay, grid)
+        with Progress(progress, "every fixed point") as bar:
+            return all_equilibria(model, p, lay, grid, bar)
     raise ValueError(f"unknown branch {branch!r}")
 
 
-def all_equilibria(model, p, lay: Layout, grid: int = 6) -> list[Equilibrium]:
+def all_equilibria(model, p, lay: Layout, grid: int = 6, progress: Progress | None = None) -> list[Equilibrium]:
     """Every fixed point in the model's range (``tip_ratio`` <= ``TIP_RANGE``): the balanced
     state (or family), every pattern's states, then a deflated multistart over a grid of
     ball angles and rotor states that adds anything the first two missed.  Roots outside
     the range that a search meets are dropped (and deflated).  Unconverged searches are
     never reported as success: when nothing converges, the best failure is returned
-    (converged False)."""
+    (converged False).  ``progress``: a ``Progress`` to count the steps on."""
+    progress = progress or Progress(False)
+    pats = patterns(lay.n_balls)
+    progress.add(1 + PATTERN_DIRECTIONS * len(pats))  # the balanced state, every pattern's directions
     cl = clamped_rotor(model, p, lay)  # shared by the balanced state and every pattern's rays
     b = balanced(model, p, lay, cl)
+    progress.step()
     found: list[Equilibrium] = [b] if b.q is not None and b.converged else []
     absent = [b] if b.q is None else []
     failures = [b] if b.q is not None and not b.converged else []
-    for pat in patterns(lay.n_balls):
-        for e in pattern_states(model, p, lay, pat, cl):
+    for pat in pats:
+        for e in pattern_states(model, p, lay, pat, cl, progress):
             e.branch = classify(e.q, lay)
             found.append(e)
     found = _dedupe(found, lay)
@@ -939,8 +1015,10 @@ def all_equilibria(model, p, lay: Layout, grid: int = 6) -> list[Equilibrium]:
     for e in found:  # near-merged: the balls split a little about each state's mean angle
         if e.family is None:
             seeds.append(np.concatenate([e.q[lay.non_ball], e.q[lay.balls].mean() + np.linspace(-0.1, 0.1, lay.n_balls)]))
+    progress.add(len(seeds))
     for s in seeds:
         e = _finish(model, p, "?", s, lay, deflation=defl)
+        progress.step()
         if not e.converged:
             failures.append(e)
             continue

@@ -15,17 +15,28 @@ depends only on the piece, so the numbers do not depend on the executor.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import multiprocessing as mp
 import os
 import signal
+import socket
 import sys
 from concurrent.futures import ProcessPoolExecutor, wait
 
-from .errors import EnvironmentFailure, SettingError, raise_if_interrupted
+from .errors import EnvironmentFailure, SettingError, raise_if_interrupted, stop_signals
 
 EXECUTORS = ("serial", "process", "dask")
 SCHEDULER_TIMEOUT = "10s"
-_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+#: seconds to wait for a TCP connection to a --scheduler before dask is asked to connect (a
+#: refused or unroutable address fails at once with one line, not after dask's retries)
+CONNECT_TIMEOUT = 3.0
+_STOP_SIGNALS = set(stop_signals())
+#: the signals a worker leaves to its parent (the parent stops the workers itself)
+_PARENT_SIGNALS = _STOP_SIGNALS - {signal.SIGTERM}
+#: dask's loggers, quiet (errors only) while our cluster or client runs: an interrupted run's
+#: teardown would otherwise print tens of WARNING lines ("worker ... closed", "removing ...")
+_DASK_LOGGERS = ("distributed", "tornado", "asyncio", "bokeh")
 
 
 def cores() -> int:
@@ -89,7 +100,8 @@ def run_pieces(fn, pieces: list, executor: str = "process", scheduler: str | Non
 def _worker_init() -> None:
     """In each pool worker: Ctrl-C is the parent's to handle (it stops the pool), and the worker
     dies with its parent (Linux: PR_SET_PDEATHSIG), so a killed parent leaves no orphans."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for sig in _PARENT_SIGNALS:  # SIGINT (and SIGHUP): the parent's
+        signal.signal(sig, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # blocked by the parent while forking
     try:
@@ -122,21 +134,33 @@ def _dask(fn, pieces, scheduler, workers, bar):
         raise SettingError("--executor dask needs dask.distributed, an optional extra: "
                            "pip install 'autobal[dask]' (or use --executor process)") from None
 
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(n_workers=workers or cores(), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        client = Client(cluster, set_as_default=False)  # leave dask's global scheduler setting as it was
-    else:
-        try:
-            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT, set_as_default=False)
-        except ValueError as e:  # dask's word for an address it cannot parse
-            raise SettingError(f"--scheduler {scheduler!r} is not a dask scheduler address "
-                               f"({str(e).splitlines()[0][:200]}); e.g. tcp://host:8786") from None
-        except OSError as e:
-            raise EnvironmentFailure(f"cannot reach the dask scheduler at {scheduler}: "
-                                     f"{str(e).splitlines()[0][:200]}") from None
-    try:
+    cluster = client = None
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(_quiet_dask())
+        if scheduler is None:
+            # the workers (spawned processes of the nannies) start with Ctrl-C blocked, as the process
+            # pool's: a terminal's Ctrl-C reaches the whole group, and the parent stops the cluster itself.
+            # The threads that spawn them inherit the mask; multiprocessing's resource tracker, if it
+            # were started by one of them, would unblock SIGINT there, so it is started first.
+            from multiprocessing import resource_tracker
+
+            resource_tracker.ensure_running()
+            held = signal.pthread_sigmask(signal.SIG_BLOCK, _PARENT_SIGNALS)
+            try:
+                # the workers' logs (written to our stderr) at CRITICAL: a worker that is closed while its
+                # heartbeat is on the way logs an ERROR with a traceback ("Failed to communicate with
+                # scheduler during heartbeat"), and a piece's failure reaches us through its future anyway
+                cluster = LocalCluster(n_workers=workers or cores(), threads_per_worker=1, processes=True,
+                                       dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL)
+                stack.callback(_close_quietly, cluster)
+                client = _client(Client, cluster)  # not the default scheduler: dask's global setting stays
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, held)
+        else:
+            _check_address(scheduler)
+            client = _client(Client, scheduler, timeout=SCHEDULER_TIMEOUT)
+        stack.callback(_close_quietly, client)
+        raise_if_interrupted()  # a Ctrl-C held while the cluster started
         env = {k: v for k, v in os.environ.items() if k.startswith("AUTOBAL_")}
         futures = client.map(_with_env, [fn] * len(pieces), pieces, [env] * len(pieces), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
@@ -147,13 +171,91 @@ def _dask(fn, pieces, scheduler, workers, bar):
                 if bar is not None:
                     bar.update()
         except BaseException:
-            client.cancel(futures)
+            with contextlib.suppress(Exception):
+                client.cancel(futures)
             raise
         return out
+
+
+def _client(Client, address, **kw):
+    """``Client(address)``, closed at once if it cannot start: a client that fails in its
+    constructor is otherwise closed by its finalizer at exit, which waits (2 x the timeout) and
+    prints an "Exception ignored in Client.__del__" traceback."""
+    client = Client.__new__(Client)
+    try:
+        client.__init__(address, set_as_default=False, **kw)
+    except BaseException as e:
+        _close_quietly(client)
+        if isinstance(e, ValueError):  # dask's word for an address it cannot parse
+            raise SettingError(f"--scheduler {address!r} is not a dask scheduler address "
+                               f"({str(e).splitlines()[0][:200]}); e.g. tcp://host:8786") from None
+        if isinstance(e, (OSError, TimeoutError)):
+            raise EnvironmentFailure(f"cannot reach the dask scheduler at {address}: "
+                                     f"{(str(e).splitlines() or [type(e).__name__])[0][:200]}") from None
+        raise
+    return client
+
+
+def _check_address(address: str) -> None:
+    """Refuse an address dask cannot use (exit 2) and a TCP scheduler that does not answer (exit 4),
+    in at most CONNECT_TIMEOUT seconds, before a client is made."""
+    from distributed.comm import parse_address, parse_host_port
+    from distributed.comm.registry import backends
+
+    try:
+        scheme, loc = parse_address(address)
+        if scheme not in backends:
+            raise ValueError(f"unknown address scheme {scheme!r} (known schemes: {', '.join(sorted(backends))})")
+        if scheme in ("tcp", "tls"):
+            host, port = parse_host_port(loc)  # as dask: the port is required
+    except (ValueError, TypeError) as e:
+        raise SettingError(f"--scheduler {address!r} is not a dask scheduler address "
+                           f"({str(e).splitlines()[0][:200]}); e.g. tcp://host:8786") from None
+    if scheme not in ("tcp", "tls"):
+        return
+    try:
+        socket.create_connection((host.strip("[]"), port), timeout=CONNECT_TIMEOUT).close()
+    except OSError as e:
+        raise EnvironmentFailure(f"cannot reach the dask scheduler at {address}: "
+                                 f"{_one_line_error(e)}") from None
+
+
+def _one_line_error(e: OSError) -> str:
+    text = e.strerror or str(e) or type(e).__name__
+    return text.splitlines()[0][:200]
+
+
+def _close_quietly(obj) -> None:
+    """Close a dask client or cluster, whatever state an interrupt left it in (nothing printed)."""
+    if obj is None:
+        return
+    with contextlib.suppress(BaseException):
+        if type(obj).__name__ == "Client":
+            obj.close(timeout=5)
+        else:
+            obj.close(timeout=10)
+
+
+@contextlib.contextmanager
+def _quiet_dask():
+    """dask's loggers at ERROR, and its warnings (a busy port, an unclosed probe socket) dropped, while
+    our cluster or client runs (restored afterwards).  The scheduler's HTTP server takes a free
+    local port ("127.0.0.1:0"): the default 8787 may be another cluster's."""
+    import warnings
+
+    loggers = [logging.getLogger(name) for name in _DASK_LOGGERS]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(max(lg.getEffectiveLevel(), logging.ERROR))
+    try:
+        with warnings.catch_warnings():
+            for module in ("distributed", "tornado", "dask"):
+                warnings.filterwarnings("ignore", module=module)
+            warnings.filterwarnings("ignore", category=ResourceWarning)
+            yield
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
 
 
 def _with_env(fn, piece, env):

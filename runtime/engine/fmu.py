@@ -38,7 +38,6 @@ import importlib.util
 import json
 import os
 import re
-import subprocess
 import tempfile
 import uuid
 import zipfile
@@ -48,6 +47,7 @@ from pathlib import Path
 import jinja2
 
 from ... import __version__
+from ...files import current_umask
 from ...artifacts import C_HEADER, C_SOURCE, CC, CFLAGS, HEADER
 from .cache import read_artifact
 from .errors import EnvironmentFailure, SettingError
@@ -91,6 +91,11 @@ _env = jinja2.Environment(loader=jinja2.PackageLoader("autobal.runtime.engine", 
 
 class FmuBuildError(EnvironmentFailure):
     """The C compiler failed on the FMU's sources (exit 4: the sources are generated and verified)."""
+
+
+class OutputError(OSError):
+    """Writing the FMU file failed: ``errno`` and ``strerror`` of the failure, ``filename`` the FMU's
+    path (not the temporary file's), so the caller can say which output and why."""
 
 
 # -- units ---------------------------------------------------------------------------------------
@@ -296,18 +301,46 @@ def fmi_headers() -> Path:
 def _compile(src: Path, binary: Path, cc: str = CC, wrapper: str = WRAPPER_SOURCE) -> None:
     cmd = [cc, *CFLAGS, *FMU_FLAGS, "-shared", "-I", str(src), "-I", str(fmi_headers()), "-o", str(binary),
            str(src / wrapper), "-lm"]
+    from .build import run_compiler  # its own process group, killed whole on an interrupt
+
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        proc = run_compiler(cmd, src, desc="FMU compile", progress=False)
     except OSError as e:
         raise FmuBuildError(f"cannot run the C compiler {cc!r}: {e.strerror or e}") from None
     if proc.returncode != 0:
         raise FmuBuildError(f"{cc} failed ({proc.returncode}) on the FMU wrapper: {proc.stderr.strip()[:2000]}")
 
 
+def _part(out: Path) -> tuple[int, str]:
+    """The temporary file beside ``out`` that the archive is written to (descriptor, path)."""
+    return tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent)
+
+
+def check_writable(out) -> None:
+    """Create and remove the temporary file beside ``out`` that ``export`` writes the archive to:
+    the directory really takes a new file (``os.access`` says yes for root where none can be made,
+    e.g. in /proc).  ``OutputError`` otherwise."""
+    out = Path(out)
+    try:
+        fd, tmp = _part(out)
+    except OSError as e:
+        raise OutputError(e.errno, e.strerror or str(e), str(out)) from None
+    os.close(fd)
+    Path(tmp).unlink(missing_ok=True)
+
+
 def _zip(entries: dict[str, bytes], out: Path) -> None:
     """Write the archive to a temporary file beside ``out`` and rename it onto ``out``.  Entries
-    carry a fixed date, so the same model gives the same bytes."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent)
+    carry a fixed date, so the same model gives the same bytes.  ``OutputError`` (naming ``out``)
+    if the file system refuses."""
+    try:
+        _write_zip(entries, out)
+    except OSError as e:
+        raise OutputError(e.errno, e.strerror or str(e), str(out)) from None
+
+
+def _write_zip(entries: dict[str, bytes], out: Path) -> None:
+    fd, tmp = _part(out)
     try:
         with os.fdopen(fd, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as zf:
             for name in sorted(entries):
@@ -315,7 +348,7 @@ def _zip(entries: dict[str, bytes], out: Path) -> None:
                 info.external_attr = (0o755 if name.endswith(".so") else 0o644) << 16
                 info.compress_type = zipfile.ZIP_DEFLATED
                 zf.writestr(info, entries[name])
-        os.chmod(tmp, 0o644)
+        os.chmod(tmp, 0o666 & ~current_umask())  # as open() would make it (mkstemp's is 0600)
         os.replace(tmp, out)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -339,6 +372,7 @@ def export(cfg, rpm: float, out: Path, fmi: int = 2, co_simulation: bool = False
         raise ValueError(f"FMI version {fmi} is not written (one of {', '.join(map(str, FMI_VERSIONS))})")
     out = Path(out)
     fmi_headers()  # before any work
+    check_writable(out)
     model = model_of(cfg.structure)
     p = cfg.parameters(rpm, cfg.structure.present)
     x0, label = initial_state(cfg, rpm)

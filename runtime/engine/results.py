@@ -42,10 +42,27 @@ class Serializable:
 
 
 def _write_netcdf(ds, path) -> Path:
+    """Write ``ds`` to ``path`` atomically, into a directory that must exist (none is created)."""
+    import errno
+    import os
+
     from ...files import atomic_write
 
     path = Path(path)
-    atomic_write(path, ds.to_netcdf())  # bytes: scipy's NetCDF3 writer, no extra dependency
+    parent = path.parent
+    if not parent.is_dir():
+        missing = parent
+        while not missing.parent.is_dir() and missing.parent != missing:
+            missing = missing.parent
+        raise FileNotFoundError(errno.ENOENT, f"cannot write {path}: the directory {missing} does not exist "
+                                "(create it first)", str(missing))
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise PermissionError(errno.EACCES, f"cannot write {path}: the directory {parent} is not writable", str(parent))
+    view = ds.to_netcdf()  # scipy's NetCDF3 writer, no extra dependency: a view of its BytesIO
+    data = bytes(view)
+    if isinstance(view, memoryview):
+        view.release()  # else a failed write's traceback keeps it, and the BytesIO complains at exit
+    atomic_write(path, data)
     return path
 
 

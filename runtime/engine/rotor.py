@@ -11,7 +11,10 @@ True
 
 A ``Rotor`` is a validated configuration and its compiled model; every method is
 stateless (arrays and numbers in, result objects out) and is what the command line
-calls.  Speeds in rpm, times in s, angles in degrees, SI elsewhere.
+calls.  Speeds in rpm, times in s, angles in degrees, SI elsewhere.  Arguments are
+checked with the command line's rules and limits (``config.check_*``: speeds in
+[0, 1e6] rpm, t_end in [1e-4, 1e4] s, rtol in [1e-13, 1e-2], events within [0, t_end] ...);
+one that is not usable is a ``ValueError`` naming it.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from . import analysis
-from .config import Config
+from .config import Config, check_ball_angles, check_rpm, check_rtol, check_t_end
 from .results import Equilibria, Simulation, Sweep
 
 
@@ -42,30 +45,30 @@ class Rotor:
 
     def parameters(self, rpm: float) -> np.ndarray:
         """The parameter vector p at ``rpm`` (order of ``model.parameter_names``)."""
-        return self.config.parameters(rpm, self.structure.present)
+        return self.config.parameters(check_rpm(rpm), self.structure.present)
 
     def equilibria(self, rpm: float, branch: str = "all") -> Equilibria:
         """The fixed points at ``rpm``: ``branch`` is balanced, merged, opposed, all, or none (no balls)."""
-        return Equilibria.from_dict(analysis.equilibrium_set(self.config, float(rpm), branch))
+        return Equilibria.from_dict(analysis.equilibrium_set(self.config, check_rpm(rpm), branch))
 
     def sweep(self, rpms, branch: str = "all", executor: str = "serial") -> Sweep:
         """``equilibria`` at each of ``rpms`` (``executor``: serial, process or dask)."""
-        points = analysis.sweep(self.config, [float(r) for r in rpms], branch, executor)
+        points = analysis.sweep(self.config, [check_rpm(r, "rpms") for r in rpms], branch, executor)
         return Sweep(tuple(Equilibria.from_dict(p) for p in points))
 
     def modes(self, rpm: float) -> dict:
         """Damped frequencies (Hz) and eigenvalues about the reference equilibrium (interface ``modes``)."""
-        return analysis.modes(self.config, float(rpm))
+        return analysis.modes(self.config, check_rpm(rpm))
 
     def min_damping(self, rpm: float, c_b_max: float = 1.0) -> analysis.MinDamping:
         """The least ball damping c_b* (kg/s) for a stable balanced state at ``rpm``."""
-        return analysis.min_damping(self.config, float(rpm), c_b_max)
+        return analysis.min_damping(self.config, check_rpm(rpm), c_b_max)
 
     def branches(self, param: str = "rpm", start: float = 1000.0, stop: float = 20000.0, rpm: float | None = None):
         """Fixed-point branches continued in ``param`` over [start, stop] (``branches.Result``)."""
         from .branches import trace
 
-        return trace(self.config, param, float(start), float(stop), rpm)
+        return trace(self.config, param, start, stop, rpm)
 
     def simulate(self, rpm: float | None, t_end: float, events=(), ball_angles=None, rtol: float = 1e-6,
                  progress: bool = False, speed_profile=None, integrator: str | None = None) -> Simulation:
@@ -82,13 +85,25 @@ class Rotor:
         from . import speed
 
         profile = speed.parse(speed_profile) if isinstance(speed_profile, str) else speed_profile
+        if profile is not None and not isinstance(profile, speed.Profile):
+            raise ValueError(f"speed_profile must be a speed.Profile or a spec such as 'coast:15000:2', "
+                             f"not {type(profile).__name__}")
         if profile is not None:
             rpm = profile.start_rpm
-        x0, label = sim.initial_state(self.config, float(rpm), ball_angles)
-        evs = [sim.Event(float(t), int(b)) for t, b in events]
-        phases = sim.run(self.config, float(rpm), x0, float(t_end), evs, progress=progress, rtol=rtol,
-                         profile=profile, integrator=sim.resolve_integrator(integrator, profile))
-        return Simulation(float(rpm), tuple(phases), label)
+        rpm = check_rpm(rpm)
+        t_end, rtol = check_t_end(t_end), check_rtol(rtol)
+        evs = sim.check_events(events, t_end, self.config)
+        balls = check_ball_angles(self.config, ball_angles)
+        chosen = sim.resolve_integrator(integrator, profile)
+        if profile is not None:
+            top = check_rpm(profile.max_rpm(t_end), "the speed profile's largest speed")
+        else:
+            top = rpm
+        sim.check_grid(t_end, sim.grid_step(top, 40), 2 * self.model.n_dof, top, 40)  # before the equilibrium
+        x0, label = sim.initial_state(self.config, rpm, balls)
+        phases = sim.run(self.config, rpm, x0, t_end, evs, progress=progress, rtol=rtol,
+                         profile=profile, integrator=chosen)
+        return Simulation(rpm, tuple(phases), label)
 
 
 def load(config=None) -> Rotor:

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .equilibrium import wrap_degrees
-from .errors import IntegrationError
-from .tolerances import phase_grid, state_scale
+from .errors import BadRequest, IntegrationError
+from .tolerances import empty_phase, phase_grid, state_scale
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,57 @@ class Phase:
             "final_bearing_load_N": float(self.bearing_load[last].mean()),
             "final_ball_angles_deg": [float(v) for v in wrap_degrees(np.degrees(balls[-1]))] if balls.size else [],
         } | at_speed
+
+
+def check_events(events, t_end: float, cfg, name: str = "events") -> list[Event]:
+    """``events`` ((time s, blade number) pairs or ``Event``s) checked against ``cfg`` and ``t_end``:
+    each time finite in [0, t_end], each blade a present blade lost once, and not every blade lost.
+    Returns them as ``Event``s in time order; ``BadRequest`` (a ``ValueError``) otherwise."""
+    import numbers
+
+    from .config import real, shown
+
+    out, seen = [], set(cfg.structure.missing)
+    n_b = cfg.get("blades", "count")
+    for ev in events:
+        try:
+            t, b = (ev.time, ev.blade) if isinstance(ev, Event) else ev
+        except (TypeError, ValueError):
+            raise BadRequest(f"{name}: {shown(repr(ev))} is not a (time s, blade number) pair") from None
+        t = real(t, f"{name}: the time")
+        if isinstance(b, bool) or not isinstance(b, numbers.Integral):
+            raise BadRequest(f"{name}: the blade must be a whole blade number, got {shown(repr(b))}")
+        b = int(b)
+        if not (math.isfinite(t) and 0.0 <= t <= t_end):
+            raise BadRequest(f"{name}: time {t:g} s outside [0, {t_end:g}] (the run's t_end)")
+        if not 1 <= b <= n_b:
+            raise BadRequest(f"{name}: blade {b} outside 1..{n_b}")
+        if b in seen:
+            raise BadRequest(f"{name}: blade {b} is lost twice (or already missing)")
+        seen.add(b)
+        out.append(Event(t, b))
+    if out and len(seen) == n_b:
+        raise BadRequest(f"{name}: that would remove every blade")
+    return sorted(out, key=lambda e: e.time)
+
+
+#: The most output points of a run (every phase's grid together): 2e7 points hold about 9 GiB of
+#: states for the paper's rotor (58 of them) and take hours to integrate.
+MAX_GRID_POINTS = 20_000_000
+
+
+def check_grid(t_end: float, dt: float, n_states: int, rpm: float, points_per_rev: int) -> int:
+    """The number of output points of a run of ``t_end`` s on a grid of step ``dt``; ``BadRequest``
+    (before anything is allocated) beyond ``MAX_GRID_POINTS``."""
+    n = math.ceil(t_end / dt) + 1
+    if n > MAX_GRID_POINTS:
+        gib = n * (n_states + 2) * 8 / 2 ** 30
+        longest = (MAX_GRID_POINTS - 1) * dt
+        limit = f"{MAX_GRID_POINTS:.0e}".replace("e+0", "e")
+        raise BadRequest(f"the output grid would hold {n:.3g} points (about {gib:.3g} GiB: {points_per_rev} points per "
+                         f"revolution at {rpm:g} rpm over {t_end:g} s); the limit is {limit} points "
+                         f"(MAX_GRID_POINTS): shorten t_end (--t-end) to at most {longest:.4g} s at this speed")
+    return n
 
 
 def remove_blade(coordinates: list[str], x: np.ndarray, blade: int) -> np.ndarray:
@@ -198,7 +249,9 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
         if integrator.endswith("-direct"):
             direct.driver()  # SettingError now, before any phase, if SUNDIALS is missing
     events = sorted(events, key=lambda e: e.time)
-    dt = grid_step(profile.max_rpm(t_end) if profile is not None else rpm, points_per_rev)
+    top = profile.max_rpm(t_end) if profile is not None else rpm
+    dt = grid_step(top, points_per_rev)
+    check_grid(t_end, dt, len(np.asarray(x0)), top, points_per_rev)
     phases: list[Phase] = []
     st, x, t0, lost = structure, np.asarray(x0, float), 0.0, []
     bounds = [e.time for e in events] + [t_end]
@@ -209,15 +262,15 @@ def simulate(load_model, structure, p_of, x0, t_end: float, events: list[Event],
         if profile is not None:
             names = model.parameter_names
             p_at = profile.apply(p, names.index("Omega"), names.index("Omega_dot"))
-        if t1 > t0 and integrator != "lsoda":
+        if empty_phase(t0, t1, dt):  # an event at the start time (or within an instant of it): no step
+            t, xs, n_rhs, n_jac = np.array([t0]), x[None, :], 0, 0
+        elif integrator != "lsoda":
             kw = {} if profile is None else {"profile": profile}
             t, xs, n_rhs, n_jac, stats = sundials_phase(integrator)(model, p, x, t0, t1, dt, rtol, options=options,
                                                                     progress=progress, **kw)
-        elif t1 > t0:
+        else:
             t, xs, n_rhs, n_jac = integrate_phase(model, p, x, t0, t1, dt, rtol, progress=progress, p_at=p_at,
                                                   tcrit=profile.breaks if profile is not None else None)
-        else:  # an event at the start time: an empty phase
-            t, xs, n_rhs, n_jac = np.array([t0]), x[None, :], 0, 0
         if integrator != "lsoda" and len(xs) > 1:
             t_out = time.perf_counter()
             load, tips = (direct.outputs_on_grid if integrator.endswith("-direct") else sundials.outputs_on_grid)(model, p, xs)
@@ -275,8 +328,17 @@ def initial_state(cfg, rpm: float, ball_angles_deg=None):
 
 def run(cfg, rpm: float, x0, t_end: float, events, progress: bool = False, rtol: float = 1e-6,
         points_per_rev: int = 40, integrator: str | None = None, profile=None) -> list[Phase]:
-    """The phases of a run of ``cfg`` at ``rpm`` (or following ``profile``, a ``speed.Profile``)."""
+    """The phases of a run of ``cfg`` at ``rpm`` (or following ``profile``, a ``speed.Profile``).
+
+    The arguments are checked as the command line's (``config.check_*``, ``check_events``):
+    ``BadRequest``, a ``ValueError``, names the one that is not usable."""
     from .analysis import model_of
+    from .config import check_rpm, check_t_end, check_rtol
+
+    rpm = check_rpm(rpm)
+    t_end = check_t_end(t_end)
+    rtol = check_rtol(rtol)
+    events = check_events(events, t_end, cfg)
 
     bar = None
     if progress:

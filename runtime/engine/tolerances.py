@@ -21,6 +21,17 @@ def state_scale(coordinates: list[str]) -> np.ndarray:
     return np.concatenate([q, RATE_SCALE * q])
 
 
+#: A phase shorter than this fraction of an output step is empty (its state carried over unchanged):
+#: an event at 1e-300 s, or two events 1e-17 s apart.  No integrator can step across it (their
+#: least step is a few eps * |t|), and nothing moves in it (1e-13 s at 15000 rpm).
+EMPTY_PHASE = 1e-9
+
+
+def empty_phase(t0: float, t1: float, dt: float) -> bool:
+    """Whether the phase [t0, t1] (s) of output step ``dt`` is too short to integrate: an instant."""
+    return t1 - t0 <= max(EMPTY_PHASE * dt, 64 * np.finfo(float).eps * max(abs(t0), abs(t1)))
+
+
 def phase_grid(t0: float, t1: float, dt: float) -> np.ndarray:
     """The output grid every integrator uses for a phase: t0, t0 + dt, ..., t1 (t1 included, at
     least the two ends), evenly spaced."""

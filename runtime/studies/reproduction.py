@@ -97,11 +97,24 @@ def _peak(cfg_no_ab: Config, lo: float, hi: float) -> tuple[float, float]:
 REPORT_FILES = ("report.md", "report.html", "compare-paper.md")
 
 
+#: Written before the first figure and removed after the report: while it is there, the folder
+#: holds an unfinished (or interrupted) run's figures.
+INCOMPLETE = "INCOMPLETE.md"
+
+
 def clear_previous_report(out: Path) -> None:
-    """Remove a previous run's report before any new figure is written: a run that is
-    interrupted leaves no old report beside new figures as if it were complete."""
+    """Remove a previous run's report and mark ``out`` incomplete (``INCOMPLETE``) before any new
+    figure is written: an interrupted run leaves its figures marked, and no old report beside them
+    as if it were complete."""
+    from ...files import atomic_write
+
     for name in REPORT_FILES:
         (Path(out) / name).unlink(missing_ok=True)
+    atomic_write(Path(out) / INCOMPLETE,
+                 f"# Incomplete\n\n`autobal paper` started writing this folder at {time.strftime('%Y-%m-%d %H:%M:%S')} "
+                 "and has not finished: it is running, or it was interrupted or failed. The figures here are "
+                 "an unfinished run's and there is no report.md; run `autobal paper` again. This file is removed "
+                 "when the report is written.\n")
 
 
 @dataclass(frozen=True)
@@ -405,6 +418,7 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
     timings["report"] = time.perf_counter() - t_report
     timings["total"] = time.perf_counter() - t_start
     atomic_write(out / "timings.json", json.dumps({"executor": executor, "fine": fine, "seconds": timings}, indent=1) + "\n")
+    (out / INCOMPLETE).unlink(missing_ok=True)  # the report is whole
     say(f"done in {timings['total']:.0f} s")
     return {"rows": rows, "report": paths, "figures": figs, "timings": timings}
 
