@@ -715,7 +715,7 @@ def design_timings(repeats: int = 3) -> dict:
     d = sysm.d_of(p)
     d2 = d * (1 + 1e-3)
     pieces = alternate({
-        "build": lambda: hp.HopfSystem(model, p),
+        "build": lambda: (hp._PIECES.clear(), hp.HopfSystem(model, p)),  # the set-up, not its per-structure cache
         "scan": lambda: hp.locate_edge(model, p, 20000.0, 5000.0, system=sysm),
         "solve": lambda: sysm.solve(e.y, d2, w=e.w),
         "gradient": lambda: sysm.rpm_gradient(e.y, d, e.w),

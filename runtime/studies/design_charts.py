@@ -149,11 +149,14 @@ def continue_hopf(sysm: hp.HopfSystem, y, w, d_from, d_to, counter=None):
     d_from, d_to = np.asarray(d_from, float), np.asarray(d_to, float)
     s, h, halvings = 0.0, 1.0, 0
     y, w = np.array(y, float), np.array(w, float)
+    sens = None  # dy/dd at (y, d0, w): the same for a halved sub-step from the same point
     while s < 1.0:
         h = min(h, 1.0 - s)
         d0 = d_from + s * (d_to - d_from)
         d1 = d_from + (s + h) * (d_to - d_from)
-        pred = y + sysm.sensitivity(y, d0, w) @ (d1 - d0)
+        if sens is None:
+            sens = sysm.sensitivity(y, d0, w)
+        pred = y + sens @ (d1 - d0)
         yn, ok = correct(sysm, pred, d1, w)
         if counter is not None:
             counter[0] += 1
@@ -168,6 +171,7 @@ def continue_hopf(sysm: hp.HopfSystem, y, w, d_from, d_to, counter=None):
             continue
         y, s = yn, s + h
         w = _renorm(sysm, y)
+        sens = None
         h *= 2.0  # a successful step: try a longer one next
     return y, w
 
@@ -240,13 +244,10 @@ def _balanced_fast(model, p, lay):
     """(q, Stability) of the balanced state, or (None, reason): the closed form gamma_nl > 1 of the
     hub-clamped rotor (nonlinear) rules it out before ``equilibrium.balanced`` would continue in
     the ball mass to the fold (slow, and the same verdict)."""
-    cl = eqm.clamped_rotor(model, p, lay)
+    cl = hp.clamped_rotor(model, p, lay)
     if cl.newton.converged and cl.gamma > 1.0:
         return None, f"gamma_nl = {cl.gamma:.4g} > 1"
-    e = eqm.balanced(model, p, lay, cl)
-    if not e.exists or e.q is None or not e.converged:
-        return None, e.note or "the balanced state did not converge"
-    return e.q, eqm.stability(model, p, e.q)
+    return hp.balanced_at(model, p, lay, cl)
 
 
 def scan_cell(prob, cm, d):
@@ -451,6 +452,11 @@ def chart_maps(prob, res: dict, grid: int = CHART_GRID, log=None) -> tuple[list,
     """The two EdgeMaps (over (D_b, c_b) and over (R_b, c_b)) for the worst case at the optimum
     ``res["optimum"]``, each grid x grid levels plus the optimum's (and the paper's) values;
     ([], None) when no case has a Hopf edge at the optimum."""
+    with hp.memo_states():  # the cells ask for the same balanced states again (rpm_max above all)
+        return _chart_maps(prob, res, grid, log)
+
+
+def _chart_maps(prob, res: dict, grid: int, log) -> tuple[list, object]:
     worst = worst_verdict(prob, res)
     if worst is None:
         return [], None

@@ -169,7 +169,13 @@ def report_section(out_dir, coarse: bool = True, cfg=None, runs=RUNS, log=None) 
 def run_section(out_dir, coarse: bool = True, cfg=None, runs=RUNS, log=None):
     """``report_section`` and what it was computed from: (the dict, the charts' EdgeMaps, the
     charted ``design.Problem``, its raw ``design.design`` result); maps [] and None, None when no
-    envelope is feasible."""
+    envelope is feasible.  The balanced states solved are kept for the section (``hopf.memo_states``:
+    the runs, the paper's checks and the charts ask for the same ones again)."""
+    with hp.memo_states():
+        return _run_section(out_dir, coarse, cfg, runs, log)
+
+
+def _run_section(out_dir, coarse, cfg, runs, log):
     t0 = time.perf_counter()
     cfg = defaults() if cfg is None else cfg
     out_dir = Path(out_dir)
