@@ -32,3 +32,47 @@ def test_sweep_on_a_dask_local_cluster_equals_serial():
     assert pooled == serial
     assert [pt["rpm"] for pt in pooled] == rpms
     assert dask.config.get("scheduler", None) == before  # the user's dask setting is left as it was
+
+
+def test_the_process_pool_forks_with_no_other_thread(tmp_path):
+    """tqdm starts a monitor thread with its first bar, even a disabled one; the pool stops it
+    before it forks (a fork with threads may deadlock the child; Python 3.12+ warns), so `autobal
+    paper` prints no "multi-threaded, use of fork()" warning."""
+    import subprocess
+    import sys
+
+    code = ("import os, threading, warnings\n"
+            "from tqdm import tqdm\n"
+            "tqdm(total=1, disable=True).close()\n"
+            "assert 'tqdm_monitor' in [t.name for t in threading.enumerate()]\n"
+            "real = os.fork\n"
+            "def fork():\n"
+            "    assert threading.active_count() == 1, threading.enumerate()\n"
+            "    return real()\n"
+            "os.fork = fork\n"
+            "warnings.simplefilter('error', DeprecationWarning)\n"
+            "from autobal.runtime.engine.executor import run_pieces\n"
+            "assert run_pieces(abs, [1, -2, 3], 'process', workers=2, progress='x') == [1, 2, 3]\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "multi-threaded" not in p.stderr, p.stderr
+
+
+def test_the_command_line_runs_blas_on_one_thread_unless_told():
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os, sys\n"
+            "from autobal.runtime.cli import main\n"
+            "try:\n"
+            "    main.main(['--version'])\n"
+            "except SystemExit:\n"
+            "    pass\n"
+            "print('BLAS', os.environ.get('OPENBLAS_NUM_THREADS'))\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300).stdout
+    assert "BLAS 1" in out, out
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         env={**env, "OPENBLAS_NUM_THREADS": "2"}).stdout
+    assert "BLAS 2" in out, out

@@ -126,7 +126,16 @@ def _closed_streams() -> list[str]:
     return closed
 
 
+#: BLAS threads for the command line unless the environment says otherwise: this model's matrices
+#: are small (at most a few hundred rows), and on a shared 2-core machine OpenBLAS's threads contend
+#: (a 132x132 solve took 67 ms at load 4 against 0.17 ms single-threaded; a design run 148 s against 23 s)
+BLAS_THREADS = {"OPENBLAS_NUM_THREADS": "1"}
+
+
 def main(argv=None) -> int:
+    if "numpy" not in sys.modules:  # read by OpenBLAS when numpy loads it (here, or in a worker)
+        for name, value in BLAS_THREADS.items():
+            os.environ.setdefault(name, value)
     closed = _closed_streams()
     if "standard output" in closed or sys.stdout is None:
         _say("autobal: environment failure: standard output is closed: nowhere to write the result")

@@ -49,6 +49,8 @@ def cores() -> int:
 def run_pieces(fn, pieces: list, executor: str = "process", scheduler: str | None = None,
                workers: int | None = None, progress: str | None = None) -> list:
     pieces = list(pieces)
+    if executor == "process" and len(pieces) > 1:
+        _stop_tqdm_monitor()  # before the bar below and the fork
     bar = None
     if progress:
         from tqdm import tqdm
@@ -95,6 +97,21 @@ def run_pieces(fn, pieces: list, executor: str = "process", scheduler: str | Non
     finally:
         if bar is not None:
             bar.close()
+
+
+def _stop_tqdm_monitor() -> None:
+    """Stop tqdm's monitor thread and start no other: tqdm starts it with its first bar, even a
+    disabled one, and a fork while it runs may deadlock the child (Python 3.12+ warns:
+    "multi-threaded, use of fork()").  It only retunes ``miniters`` of bars that update rarely."""
+    if "tqdm" not in sys.modules:
+        return
+    from tqdm import tqdm
+
+    tqdm.monitor_interval = 0
+    monitor = tqdm.monitor
+    if monitor is not None:
+        monitor.exit()  # joins the thread
+        tqdm.monitor = None
 
 
 def _worker_init() -> None:
