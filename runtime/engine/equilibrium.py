@@ -173,8 +173,10 @@ SINGULAR_COND = 1e14
 
 def _solve_equilibrated(J, b):
     """Solve J z = b after scaling rows and columns to unit max (units differ by 1e10
-    between a blade's stiffness row and a ball's row); None when the scaled matrix is
-    singular to working precision."""
+    between a blade's stiffness row and a ball's row); None when the scaled matrix's 2-norm
+    condition number exceeds ``SINGULAR_COND`` (or it is singular).  The SVD of that condition
+    number only where the exact 1-norm one (from the inverse, a third of the SVD's cost at this
+    size) does not settle it, as cond_2 <= n cond_1."""
     rs = np.abs(J).max(axis=1)
     rs[rs == 0] = 1.0
     Js = J / rs[:, None]
@@ -182,7 +184,8 @@ def _solve_equilibrated(J, b):
     cs[cs == 0] = 1.0
     Js = Js / cs[None, :]
     try:
-        if np.linalg.cond(Js) > SINGULAR_COND:
+        bound = len(Js) * np.linalg.norm(Js, 1) * np.linalg.norm(np.linalg.inv(Js), 1)
+        if not bound <= SINGULAR_COND and np.linalg.cond(Js) > SINGULAR_COND:
             return None
         z = np.linalg.solve(Js, b / rs) / cs
     except np.linalg.LinAlgError:

@@ -52,28 +52,6 @@ def _casadi(model, name: str):
     return model.serialized_function(name)
 
 
-def _solve_equilibrated(J, b):
-    """``equilibrium._solve_equilibrated``: J z = b with rows and columns scaled to unit max, None
-    when the scaled matrix's 2-norm condition number exceeds ``equilibrium.SINGULAR_COND`` (or it
-    is singular).  The same decision for less: the SVD only where the exact 1-norm condition number
-    (from the inverse, a third of the SVD's cost at this size) does not settle it, as
-    cond_2 <= n cond_1."""
-    rs = np.abs(J).max(axis=1)
-    rs[rs == 0] = 1.0
-    Js = J / rs[:, None]
-    cs = np.abs(Js).max(axis=0)
-    cs[cs == 0] = 1.0
-    Js = Js / cs[None, :]
-    try:
-        bound = len(Js) * np.linalg.norm(Js, 1) * np.linalg.norm(np.linalg.inv(Js), 1)
-        if not bound <= eqm.SINGULAR_COND and np.linalg.cond(Js) > eqm.SINGULAR_COND:
-            return None
-        z = np.linalg.solve(Js, b / rs) / cs
-    except np.linalg.LinAlgError:
-        return None
-    return z if np.all(np.isfinite(z)) else None
-
-
 class _Dense:
     """A CasADi Function evaluated into numpy buffers (``Function.buffer``: no DM in between), each
     output returned dense."""
@@ -272,7 +250,7 @@ class HopfSystem:
         for it in range(1, max_it + 1):
             if not (np.all(np.isfinite(g)) and np.all(np.isfinite(J))):
                 return y, False, math.inf, it
-            step = _solve_equilibrated(J, -g)
+            step = eqm._solve_equilibrated(J, -g)
             if step is None:
                 return y, False, m0, it
             alpha = 1.0
