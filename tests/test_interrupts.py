@@ -153,7 +153,7 @@ def test_sigint_during_design_optimiser_is_never_a_result(fraction, design_time)
         if run.proc.poll() is None:
             os.killpg(run.proc.pid, signal.SIGKILL)
     if out.strip() and code in (130, -signal.SIGINT):  # the signal came after the answer was whole and printed
-        assert out.startswith("optimum:") and "Traceback" not in err, err[-2000:]
+        assert out.startswith(b"optimum:") and "Traceback" not in err, err[-2000:]
         return
     _assert_interrupted(code, out, err)
     assert "WARNING" not in err, err[-2000:]  # CasADi's warning of an exception in a callback

@@ -426,3 +426,17 @@ def test_closed_stderr_sends_nothing_to_stdout():
                         "main; sys.exit(main(['equilibrium', '--rpm', '-5']))"], capture_output=False,
                        stdout=subprocess.PIPE, timeout=600)
     assert p.returncode == 2 and p.stdout == b""
+
+
+def test_an_interrupt_after_the_write_removes_the_unreported_file(tmp_path, capsys, monkeypatch):
+    """A signal after the time series is written whole but before the result is printed: the run
+    is interrupted (130) and leaves no file (found by the 20-signal test of ``simulate --out``)."""
+    from autobal.runtime.cli import verbs
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(verbs, "_emit", interrupted)
+    rc, out, err = _cli(capsys, SIM + ["--out", str(tmp_path)])
+    assert rc == 130 and out == "" and err.strip().splitlines()[-1] == "autobal: interrupted", err
+    assert list(tmp_path.iterdir()) == []

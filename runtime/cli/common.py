@@ -141,6 +141,15 @@ def writing(path, name: str = "--out"):
         raise EnvironmentFailure(text) from None
 
 
+def wrote(args, path):
+    """``path``, noted as written by this run (``args.outputs``): an interrupt before the run ends
+    removes it (``main._discard_outputs``)."""
+    outputs = getattr(args, "outputs", None)
+    if isinstance(outputs, list):
+        outputs.append(path)
+    return path
+
+
 def writable_dir(path: Path, name: str = "--out") -> Path:
     """Check, without creating anything, that ``path`` can become an output directory."""
     probe = path

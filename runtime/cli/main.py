@@ -20,7 +20,7 @@ from ..engine import errors
 from ..engine.errors import BadRequest, ConfigError, EnvironmentFailure, HungUp, SettingError, Terminated
 from .common import (EXIT_ENVIRONMENT, EXIT_NUMERIC, EXIT_USER, NumericalFailure, Parser, PlausibilityWarning,
                      UserError, one_line, print_json, read_config, warn_implausible, writable_dir,
-                     writing)
+                     writing, wrote)
 
 
 def cmd_generate(args) -> int:
@@ -56,7 +56,7 @@ def cmd_compare_paper(args) -> int:
     out = writable_dir(Path(args.out))
     comparison = compare()
     with writing(out):
-        path = write_report(out, comparison)
+        path = wrote(args, write_report(out, comparison))
     counts = {}
     for d in comparison.disagreements:
         counts[d.verdict] = counts.get(d.verdict, 0) + 1
@@ -193,6 +193,7 @@ def _main(parser, argv) -> int:
     args = None
     try:
         args = parser.parse_args(argv)
+        args.outputs = []  # the files this run has written (``common.wrote``): removed if it is interrupted
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
@@ -231,15 +232,12 @@ def _main(parser, argv) -> int:
             print_json(e.payload)
         _say(f"autobal: numerical failure: {one_line(e)}")
         return EXIT_NUMERIC
-    except HungUp:  # (before the clause below, which may import numpy: not while an interrupt propagates)
-        _say("autobal: hung up")
-        return 129
-    except Terminated:
-        _say("autobal: terminated")
-        return 143
-    except KeyboardInterrupt:
-        _say("autobal: interrupted")
-        return 130
+    except KeyboardInterrupt as e:  # (before the clause below, which may import numpy: not while an interrupt propagates)
+        _discard_outputs(args)
+        word, code = ("hung up", 129) if isinstance(e, HungUp) else ("terminated", 143) if isinstance(e, Terminated) \
+            else ("interrupted", 130)
+        _say(f"autobal: {word}")
+        return code
     except _numerical_errors() as e:
         if getattr(args, "json", False):  # with --json an exit 3 always prints an object
             print_json(_failure_payload(args, e))
@@ -253,6 +251,16 @@ def _main(parser, argv) -> int:
         where = f" ({one_line(e.filename)})" if getattr(e, "filename", None) else ""
         _say(f"autobal: environment failure: {one_line(e.strerror or e)}{where}")
         return EXIT_ENVIRONMENT
+
+
+def _discard_outputs(args) -> None:
+    """An interrupted run leaves no output file, even one written whole before the signal came
+    (its result was never printed)."""
+    for path in getattr(args, "outputs", None) or ():
+        try:
+            Path(path).unlink(missing_ok=True)
+        except OSError:
+            pass
 
 
 def _check_scheduler(args) -> None:

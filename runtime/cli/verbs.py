@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from .common import (MAX_RPM, NumericalFailure, UserError, parse_rpm, print_json, read_config, warn_implausible,
-                     writable_dir, writing)
+                     writable_dir, writing, wrote)
 
 BRANCHES = ("balanced", "merged", "opposed", "all", "none")
 
@@ -38,6 +38,8 @@ def _emit(args, payload: dict, text: str) -> None:
         print_json(payload)
     else:
         print(text)
+    if isinstance(getattr(args, "outputs", None), list):
+        args.outputs.clear()  # the result is out: its files are the user's, whatever comes next
 
 
 def _check_converged(result_solutions, where: str, payload: dict):
@@ -150,7 +152,7 @@ def cmd_sweep(args) -> int:
     if out_dir is not None:
         with writing(out_dir):
             out_dir.mkdir(parents=True, exist_ok=True)
-            payload["netcdf"] = str(result.to_netcdf(out_dir / "sweep.nc"))
+            payload["netcdf"] = str(wrote(args, result.to_netcdf(out_dir / "sweep.nc")))
     if ends is not None:
         payload["branches"] = ends
     bad = [(pt["rpm"], s) for pt in points for s in pt["solutions"] if not s["converged"]]
@@ -273,7 +275,7 @@ def cmd_simulate(args) -> int:
                     "n_jacobian": sum(ph.n_jac for ph in phases)})
     if out_dir is not None:
         with writing(out_dir):
-            payload["timeseries"] = str(result.write(out_dir, args.format))
+            payload["timeseries"] = str(wrote(args, result.write(out_dir, args.format)))
     lines = [f"{ph['t_start']:.3f}-{ph['t_end']:.3f} s  lost {ph['blades_lost']}  peak {ph['peak_bearing_load_N']:.1f} N  "
              + (f"at {ph['rpm_at_peak']:.0f} rpm  " if "rpm_at_peak" in ph else "") +
              f"final {ph['final_bearing_load_N']:.2f} N  balls {ph['final_ball_angles_deg']}" for ph in payload["phases"]]
