@@ -124,15 +124,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
 TEXT_CHARS = 1000  # longest free-text value (a case list); the verb that reads it parses it
 
 
+def shown(value, limit: int = SHOWN_CHARS) -> str:
+    """``value`` as text for an error message, cut to ``limit`` characters."""
+    t = str(value)
+    return t if len(t) <= limit else f"{t[:limit]}... ({len(t)} characters)"
+
+
 def _shown(text) -> str:
     """``repr`` of a key or value for an error message, cut to ``SHOWN_CHARS``."""
-    r = repr(text)
-    return r if len(r) <= SHOWN_CHARS else f"{r[:SHOWN_CHARS]}... ({len(r)} characters)"
-
-
-def _name(text) -> str:
-    t = str(text)
-    return t if len(t) <= SHOWN_CHARS else f"{t[:SHOWN_CHARS]}... ({len(t)} characters)"
+    return shown(repr(text))
 
 
 def _suggest(name: str, options) -> str:
@@ -292,14 +292,14 @@ def merge(base: Config, doc: dict) -> Config:
         if not isinstance(section, str):
             raise ConfigError(f"section names must be strings (one of {', '.join(SCHEMA)}), got {_shown(section)}")
         if section not in SCHEMA:
-            raise ConfigError(f"unknown section [{_name(section)}]{_suggest(section, SCHEMA)}")
+            raise ConfigError(f"unknown section [{shown(section)}]{_suggest(section, SCHEMA)}")
         if not isinstance(keys, dict):
             raise ConfigError(f"[{section}] must be a table, got {_shown(keys)}")
         for key, value in keys.items():
             if not isinstance(key, str):
                 raise ConfigError(f"[{section}] key names must be strings, got {_shown(key)}")
             if key not in SCHEMA[section]:
-                raise ConfigError(f"unknown key [{section}] {_name(key)}{_suggest(key, SCHEMA[section])}")
+                raise ConfigError(f"unknown key [{section}] {shown(key)}{_suggest(key, SCHEMA[section])}")
             values[section][key] = _check_value(section, key, SCHEMA[section][key], value)
     cfg = Config(values)
     _cross_checks(cfg)
@@ -472,12 +472,6 @@ RTOL_RANGE = (1e-13, 1e-2)
 C_B_MAX_RANGE = (0.0, 1e6)  # kg/s, the upper end included, the lower one not
 EXECUTORS = ("serial", "process", "dask")
 BRANCHES = ("balanced", "merged", "opposed", "all", "none")
-
-
-def shown(value, limit: int = SHOWN_CHARS) -> str:
-    """``value`` as text for an error message, cut to ``limit`` characters."""
-    t = str(value)
-    return t if len(t) <= limit else f"{t[:limit]}... ({len(t)} characters)"
 
 
 def real(value, name: str) -> float:
