@@ -204,7 +204,7 @@ def test_interrupt_cancels_the_pool_and_leaves_no_workers(signame, code):
     master, slave = pty.openpty()  # stderr on a terminal (80 columns): the progress bar is shown
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
     proc = subprocess.Popen([sys.executable, "-m", "autobal.runtime.cli", "sweep", "--rpm-from", "5000",
-                             "--rpm-to", "20000", "--steps", "2000", "--json"],
+                             "--rpm-to", "20000", "--steps", "2000", "--method", "search", "--json"],
                             stdout=subprocess.PIPE, stderr=slave, start_new_session=True)
     os.close(slave)
     chunks, bar_up = [], threading.Event()
@@ -225,7 +225,7 @@ def test_interrupt_cancels_the_pool_and_leaves_no_workers(signame, code):
     reader = threading.Thread(target=drain, daemon=True)
     reader.start()
     try:
-        bar_up.wait()  # the progress bar is up
+        assert bar_up.wait(600), b"".join(chunks)[-300:]  # the progress bar is up
         children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
         while proc.poll() is None and not children.read_text().split():  # and the pool's workers run
             time.sleep(0.05)

@@ -359,7 +359,8 @@ def test_sigint_during_direct_simulate(fraction, simulate_time, tmp_path):
 
 #: about 30 s uninterrupted here (two workers, about 1.5 s of CPU a point): longer than the last signal
 #: time, with a margin; each case ends at its signal (its delay plus 2 to 5 s)
-DASK_SWEEP = ["sweep", "--rpm-from", "5000", "--rpm-to", "20000", "--steps", "30", "--executor", "dask", "--json"]
+DASK_SWEEP = ["sweep", "--rpm-from", "5000", "--rpm-to", "20000", "--steps", "30", "--executor", "dask",
+              "--method", "search", "--json"]  # every speed a piece on the workers
 #: SIGINT this long after the handler is installed: the first seconds are dask's imports and the
 #: LocalCluster's start (the scheduler, the nannies, the spawned workers and their registration),
 #: then the workers load the model and compute
@@ -405,7 +406,7 @@ def test_dask_workers_log_nothing_on_our_stderr(capfd):
 def test_terminated_dask_sweep_is_quiet(warm_cache):
     """SIGTERM to the command alone (not its group): it stops the workers itself."""
     run = Run("sweep", "--rpm-from", "5000", "--rpm-to", "20000", "--steps", "4000",
-              "--executor", "dask", "--json")
+              "--executor", "dask", "--method", "search", "--json")
     try:
         time.sleep(12)  # the cluster is up and the workers are busy
         assert run.proc.poll() is None, run.err[-2000:]

@@ -3,6 +3,8 @@ including a dask.distributed LocalCluster on this machine."""
 
 from __future__ import annotations
 
+import pytest
+
 import numpy as np
 
 from autobal.runtime.engine.config import defaults
@@ -34,17 +36,20 @@ def test_sweep_on_a_dask_local_cluster_equals_serial():
     assert dask.config.get("scheduler", None) == before  # the user's dask setting is left as it was
 
 
-def test_the_process_pool_forks_with_no_other_thread(tmp_path):
+@pytest.mark.parametrize("bar_before", [True, False], ids=["tqdm-used-before", "tqdm-first-imported-here"])
+def test_the_process_pool_forks_with_no_other_thread(tmp_path, bar_before):
     """tqdm starts a monitor thread with its first bar, even a disabled one; the pool stops it
     before it forks (a fork with threads may deadlock the child; Python 3.12+ warns), so `autobal
-    paper` prints no "multi-threaded, use of fork()" warning."""
+    paper` and `autobal sweep` print no "multi-threaded, use of fork()" warning, also when the
+    pool's own bar is tqdm's first."""
     import subprocess
     import sys
 
-    code = ("import os, threading, warnings\n"
-            "from tqdm import tqdm\n"
-            "tqdm(total=1, disable=True).close()\n"
-            "assert 'tqdm_monitor' in [t.name for t in threading.enumerate()]\n"
+    before = ("from tqdm import tqdm\n"
+              "tqdm(total=1, disable=True).close()\n"
+              "assert 'tqdm_monitor' in [t.name for t in threading.enumerate()]\n") if bar_before else \
+        "import sys\nassert 'tqdm' not in sys.modules\n"
+    code = ("import os, threading, warnings\n" + before +
             "real = os.fork\n"
             "def fork():\n"
             "    assert threading.active_count() == 1, threading.enumerate()\n"

@@ -243,6 +243,14 @@ def test_cli_and_engine_share_the_speed_limit():
     assert common.MAX_RPM == cfgmod.MAX_RPM
 
 
+def test_cli_and_engine_share_the_choices():
+    from autobal.runtime.cli import verbs
+    from autobal.runtime.engine import analysis
+
+    assert verbs.SWEEP_METHODS == analysis.SWEEP_METHODS
+    assert verbs.BRANCHES == cfgmod.BRANCHES
+
+
 def test_cli_sweep_out_still_creates_its_directory(tmp_path, capsys):
     out = tmp_path / "new" / "dir"
     rc, stdout, err = _cli(capsys, ["sweep", "--rpm-from", "15000", "--rpm-to", "15000", "--steps", "1",

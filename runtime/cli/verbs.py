@@ -16,6 +16,7 @@ from .common import (MAX_RPM, NumericalFailure, UserError, parse_rpm, print_json
                      writable_dir, writing, wrote)
 
 BRANCHES = ("balanced", "merged", "opposed", "all", "none")
+SWEEP_METHODS = ("continuation", "search")  # analysis.SWEEP_METHODS, here so that --help needs no numpy
 
 
 def _checked(check, *args):
@@ -124,7 +125,8 @@ def cmd_min_damping(args) -> int:
 def cmd_sweep(args) -> int:
     import numpy as np
 
-    from ..engine.analysis import sweep
+    from ..engine.analysis import sweep_sets
+    from ..engine.continuation import branch_ends
     from ..engine.results import Equilibria, Sweep
 
     cfg = read_config(args.config)
@@ -133,28 +135,17 @@ def cmd_sweep(args) -> int:
         raise UserError("--steps must lie in 1..100000")
     out_dir = writable_dir(Path(args.out)) if args.out else None
     rpms = list(np.linspace(a, b, args.steps)) if args.steps > 1 else [a]
-    ends = None
-    if args.continuation:
-        from ..engine.continuation import branches
-
-        conts = branches(cfg, rpms, executor=args.executor)
-        if args.branch not in ("all", "none"):
-            conts = [c for c in conts if c["branch"] == args.branch]
-        points = [{"rpm": float(r), "solutions": [], "absent": []} for r in rpms]
-        for c in conts:
-            for r, s in zip(c["rpm"], c["solutions"]):
-                points[[float(x) for x in rpms].index(r)]["solutions"].append(s)
-        ends = [{"branch": c["branch"], "ended_at_rpm": c["ended_at_rpm"], "reason": c["reason"]} for c in conts]
-    else:
-        points = sweep(cfg, rpms, args.branch, executor=args.executor, scheduler=args.scheduler, progress=True)
+    sets = sweep_sets(cfg, rpms, args.branch, executor=args.executor, scheduler=args.scheduler, progress=True,
+                      method=args.method)
+    points = sets.points
     result = Sweep(tuple(Equilibria.from_dict(pt) for pt in points))
-    payload = result.to_dict()
+    payload = dict(result.to_dict(), method="continuation" if sets.branches is not None else "search")
+    if sets.branches is not None:
+        payload["branches"] = branch_ends(sets.branches)
     if out_dir is not None:
         with writing(out_dir):
             out_dir.mkdir(parents=True, exist_ok=True)
             payload["netcdf"] = str(wrote(args, result.to_netcdf(out_dir / "sweep.nc")))
-    if ends is not None:
-        payload["branches"] = ends
     bad = [(pt["rpm"], s) for pt in points for s in pt["solutions"] if not s["converged"]]
     if bad:
         rpm, s = bad[0]
@@ -552,9 +543,11 @@ def add_commands(sub) -> None:
     w.add_argument("--steps", required=True, type=int)
     w.add_argument("--branch", choices=BRANCHES, default="all")
     _parallel_options(w, scheduler=False)
-    w.add_argument("--continuation", action="store_true",
-                   help="follow each branch found at the first speed (previous solution as guess, step halving) "
-                        "and report where branches end")
+    w.add_argument("--method", choices=SWEEP_METHODS, default="continuation",
+                   help="continuation (the default): the complete search at check speeds (the ends, about every "
+                        "4000 rpm, next to folds and branch ends), every other speed read off the continued "
+                        "branches; search: the complete search at every speed.  The JSON's checked_rpm lists the "
+                        "speeds searched in full")
     w.add_argument("--scheduler", help="dask.distributed scheduler address (with --executor dask)")
     w.add_argument("--out", help="output directory: the sweep as sweep.nc (NetCDF, an xarray Dataset with units)")
     w.add_argument("--json", action="store_true")

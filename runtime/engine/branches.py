@@ -146,6 +146,7 @@ class Result(Serializable):
     model: object = field(repr=False, default=None)
     par: Parameter | None = field(repr=False, default=None)
     failed_starts: int = 0  # fixed points whose Newton did not converge at the start values
+    tracer: "_Tracer | None" = field(repr=False, default=None)  # the scales the branches were traced in
 
     def to_dict(self) -> dict:
         """The ``branches`` JSON: every point and special point has ``value`` and ``rpm``."""
@@ -360,37 +361,72 @@ def _on_branch(b: Branch, value: float, q, tracer: "_Tracer", tol: float = 1e-6)
 
 
 def trace(cfg: Config, param: str, lo: float, hi: float, rpm: float | None = None, starts: int = STARTS,
-          progress=None) -> Result:
+          progress=None, searched=None) -> Result:
     """Every fixed-point branch met in [lo, hi] of ``param`` (see the module docstring).
 
     ``param``, ``lo``, ``hi`` and ``rpm`` are checked first (``Parameter``, ``Parameter.check_range``):
-    ``BadRequest``, a ``ValueError``, names what is not usable."""
+    ``BadRequest``, a ``ValueError``, names what is not usable.  ``searched``: the complete
+    searches the branches start from, [(value, [Equilibrium, ...]), ...] (``equilibrium.equilibria``
+    with "all"); by default they are run here at ``starts`` values across the range."""
     par = Parameter(cfg, param, rpm)
     lo, hi = par.check_range(lo, hi)
     if not hi > lo:
         lo, hi = min(lo, hi), max(lo, hi)
     model = analysis.model_of(cfg.structure)
     lay = eqm.Layout.of(model)
-    values = np.linspace(lo, hi, max(2, starts))
+    if searched is None:
+        searched = []
+        for v in np.linspace(lo, hi, max(2, starts)):
+            p = par.p(v)
+            if p is None or par.speed(v) <= 0:
+                continue
+            searched.append((float(v), eqm.equilibria(model, p, "all" if lay.n_balls else "none")))
+            if progress:
+                progress()
+    seeds, failed = _seeds(searched)
+    res = Result(param, lo, hi, par.rpm, [], model, par, failed_starts=failed)
+    if seeds:
+        scale_q = eqm._coordinate_scale(model, par.p(seeds[0][0]), lay, [e.q for _, e in seeds])
+        res.tracer = _Tracer(model, par, lo, hi, scale_q)
+        res.branches = _without_repeats(_trace_seeds(res.tracer, seeds, [], progress), res.tracer)
+    return res
+
+
+def extend(res: Result, searched) -> int:
+    """Add to ``res`` the branches through the states of ``searched`` (as in ``trace``) that lie on
+    none of its branches; returns how many were added."""
+    seeds, failed = _seeds(searched)
+    res.failed_starts += failed
+    if not seeds:
+        return 0
+    if res.tracer is None:
+        lay = eqm.Layout.of(res.model)
+        res.tracer = _Tracer(res.model, res.par, res.value_from, res.value_to,
+                             eqm._coordinate_scale(res.model, res.par.p(seeds[0][0]), lay, [e.q for _, e in seeds]))
+    before = len(res.branches)
+    res.branches = res.branches + _without_repeats(_trace_seeds(res.tracer, seeds, res.branches, None), res.tracer,
+                                                   res.branches)
+    return len(res.branches) - before
+
+
+def _seeds(searched) -> tuple[list, int]:
+    """(value, Equilibrium) for every converged isolated state of the searches (members of a
+    balanced family are not continued), and the count of unconverged ones."""
     seeds, failed = [], 0
-    for v in values:
-        p = par.p(v)
-        if p is None or par.speed(v) <= 0:
-            continue
-        for e in eqm.equilibria(model, p, "all" if lay.n_balls else "none"):
+    for v, eqs in searched:
+        for e in eqs:
             if e.q is not None and e.converged and e.family is None:
                 seeds.append((float(v), e))
             elif e.q is not None and not e.converged:
                 failed += 1
-        if progress:
-            progress()
-    if not seeds:
-        return Result(param, lo, hi, par.rpm, [], model, par, failed_starts=failed)
-    scale_q = eqm._coordinate_scale(model, par.p(seeds[0][0]), lay, [e.q for _, e in seeds])
-    tracer = _Tracer(model, par, lo, hi, scale_q)
+    return seeds, failed
+
+
+def _trace_seeds(tracer: "_Tracer", seeds, known: list, progress) -> list:
+    """A branch through each seed that is on no branch of ``known`` nor of those traced here."""
     branches: list[Branch] = []
     for v, e in seeds:
-        if any(_on_branch(b, v, e.q, tracer) for b in branches):
+        if any(_on_branch(b, v, e.q, tracer) for b in known + branches):
             continue
         b = Branch(e.branch)
         y0 = np.concatenate([e.q, [v]])
@@ -403,16 +439,17 @@ def trace(cfg: Config, param: str, lo: float, hi: float, rpm: float | None = Non
         branches.append(b)
         if progress:
             progress()
-    return Result(param, lo, hi, par.rpm, _without_repeats(branches, tracer), model, par, failed_starts=failed)
+    return branches
 
 
-def _without_repeats(branches: list[Branch], tracer: "_Tracer") -> list[Branch]:
-    """Drop a branch whose sampled points all lie on an earlier one (at a branch point the
-    continuation goes on along one of the crossing curves, so a later seed can retrace it)."""
+def _without_repeats(branches: list[Branch], tracer: "_Tracer", known: tuple = ()) -> list[Branch]:
+    """Drop a branch whose sampled points all lie on an earlier one or on one of ``known`` (at a
+    branch point the continuation goes on along one of the crossing curves, so a later seed can
+    retrace it)."""
     out: list[Branch] = []
     for b in branches:
         sample = b.points[:: max(1, len(b.points) // 6)]
-        if any(all(_on_branch(o, pt.value, pt.q, tracer) for pt in sample) for o in out if o.kind == b.kind):
+        if any(all(_on_branch(o, pt.value, pt.q, tracer) for pt in sample) for o in list(known) + out if o.kind == b.kind):
             continue
         out.append(b)
     return out

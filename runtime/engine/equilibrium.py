@@ -246,11 +246,17 @@ class Deflation:
 
     scale: np.ndarray
     angles: list  # indices of periodic components
-    known: list = field(default_factory=list)
+    known: list = field(default_factory=list)  # grows only (+=); its array is rebuilt when it has
+    _stacked: tuple = field(default=(0, None), init=False, repr=False)
+
+    def _known_array(self, n: int) -> np.ndarray:
+        if self._stacked[0] != len(self.known) or self._stacked[1] is None:
+            self._stacked = (len(self.known), np.asarray(self.known, float).reshape(-1, n))
+        return self._stacked[1]
 
     def _e(self, x) -> np.ndarray:
         """Scaled distances to every known root, one row each."""
-        d = x[None, :] - np.asarray(self.known, float).reshape(-1, len(x))
+        d = x[None, :] - self._known_array(len(x))
         d[:, self.angles] = np.angle(np.exp(1j * d[:, self.angles]))
         return d / self.scale
 
@@ -1043,6 +1049,25 @@ def all_equilibria(model, p, lay: Layout, grid: int = 6, progress: Progress | No
             best.note = "no fixed point converged; this is the closest failed search"
         return [best] + ([b] if unconverged_balanced and best is not b else []) + absent
     return unconverged_balanced + _sorted(found, lay) + absent
+
+
+def with_balanced(model, p, lay: Layout, others: list[Equilibrium]) -> list[Equilibrium] | None:
+    """The fixed points at p in ``all_equilibria``'s order and form, from the balanced state (or
+    why there is none), solved here, and ``others``: converged states found elsewhere (a branch
+    read off by continuation).  As there, a state outside the model's range, a repeat, and a
+    member of a balanced family or continuum are dropped.  None when nothing converged (only
+    the complete search can then say what the closest failure is)."""
+    b = balanced(model, p, lay)
+    found = [b] if b.q is not None and b.converged else []
+    for e in others:
+        if e.branch == "balanced" and b.converged and (b.family is not None or b.note.startswith("continuum")):
+            continue
+        if tip_ratio(model, p, e.q) <= TIP_RANGE and not any(_same(e.q, f.q, lay) for f in found if f.family is None):
+            found.append(e)
+    if not found:
+        return None
+    unconverged = [b] if b.q is not None and not b.converged else []
+    return unconverged + _sorted(found, lay) + ([b] if b.q is None else [])
 
 
 def _relabellings(q, lay: Layout) -> list[np.ndarray]:

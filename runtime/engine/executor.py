@@ -49,12 +49,12 @@ def cores() -> int:
 def run_pieces(fn, pieces: list, executor: str = "process", scheduler: str | None = None,
                workers: int | None = None, progress: str | None = None) -> list:
     pieces = list(pieces)
-    if executor == "process" and len(pieces) > 1:
-        _stop_tqdm_monitor()  # before the bar below and the fork
-    bar = None
     if progress:
         from tqdm import tqdm
-
+    if executor == "process" and len(pieces) > 1:
+        _stop_tqdm_monitor()  # before the bar below (tqdm imported: its first bar would start the thread) and the fork
+    bar = None
+    if progress:
         bar = tqdm(total=len(pieces), desc=progress, file=sys.stderr, unit="pt",
                    disable=not sys.stderr.isatty())  # a terminal's; a log or a pipe gets one-line messages only
     try:

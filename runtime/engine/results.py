@@ -112,14 +112,18 @@ class Equilibria(Serializable):
     rpm: float
     solutions: tuple[Solution, ...]
     absent: tuple[dict, ...] = ()
+    found_by: str | None = None  # in a sweep: "search" (complete at this speed) or "continuation"
 
     @classmethod
     def from_dict(cls, d: dict) -> "Equilibria":
         return cls(float(d["rpm"]), tuple(Solution.from_dict(s) for s in d["solutions"]),
-                   tuple(d.get("absent", ())))
+                   tuple(d.get("absent", ())), d.get("found_by"))
 
     def to_dict(self) -> dict:
-        return {"rpm": self.rpm, "solutions": [s.to_dict() for s in self.solutions], "absent": list(self.absent)}
+        out = {"rpm": self.rpm, "solutions": [s.to_dict() for s in self.solutions], "absent": list(self.absent)}
+        if self.found_by is not None:
+            out["found_by"] = self.found_by
+        return out
 
     @property
     def converged(self) -> bool:
@@ -135,8 +139,13 @@ class Sweep(Serializable):
 
     points: tuple[Equilibria, ...]
 
+    @property
+    def checked_rpm(self) -> list[float]:
+        """The speeds whose set is the complete search's (ascending, without repeats)."""
+        return sorted({p.rpm for p in self.points if p.found_by in (None, "search")})
+
     def to_dict(self) -> dict:
-        return {"points": [p.to_dict() for p in self.points]}
+        return {"points": [p.to_dict() for p in self.points], "checked_rpm": self.checked_rpm}
 
     def to_xarray(self):
         """Dataset on dims (rpm, solution, ball, blade): solution k at each speed, NaN / "" where

@@ -51,9 +51,10 @@ class Rotor:
         """The fixed points at ``rpm``: ``branch`` is balanced, merged, opposed, all, or none (no balls)."""
         return Equilibria.from_dict(analysis.equilibrium_set(self.config, check_rpm(rpm), branch))
 
-    def sweep(self, rpms, branch: str = "all", executor: str = "serial") -> Sweep:
-        """``equilibria`` at each of ``rpms`` (``executor``: serial, process or dask)."""
-        points = analysis.sweep(self.config, [check_rpm(r, "rpms") for r in rpms], branch, executor)
+    def sweep(self, rpms, branch: str = "all", executor: str = "serial", method: str = "continuation") -> Sweep:
+        """``equilibria`` at each of ``rpms`` (``executor``: serial, process or dask; ``method``:
+        continuation or search, see ``analysis.sweep``)."""
+        points = analysis.sweep(self.config, [check_rpm(r, "rpms") for r in rpms], branch, executor, method=method)
         return Sweep(tuple(Equilibria.from_dict(p) for p in points))
 
     def modes(self, rpm: float) -> dict:

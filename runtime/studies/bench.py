@@ -425,19 +425,32 @@ def transient_whole_process(repeats: int = 5) -> dict:
 
 
 def sweep_throughput(n_points: int = 200, repeats: int = 3) -> dict:
-    """One branch (balanced: Newton + eigenvalues) serially, and every fixed point
-    (--branch all: multi-start Newton + eigenvalues) serial against the process pool."""
+    """One branch (balanced: Newton + eigenvalues) serially, and every fixed point (--branch
+    all) by the complete search at every speed against continuation (``--method``), each serial
+    and on the process pool, side by side; and whether the two methods give the same set."""
     from ..engine.config import defaults
-    from ..engine.analysis import sweep
+    from ..engine.analysis import sweep, sweep_sets
 
     cfg = defaults().replace(blades__missing=[3])
     rpms = np.linspace(5000, 20000, n_points)
     sweep(cfg, rpms[:2], "balanced", executor="serial")
     one = alternate({"serial": lambda: sweep(cfg, rpms, "balanced", executor="serial")}, repeats)["serial"]
-    res = alternate({"serial": lambda: sweep(cfg, rpms, "all", executor="serial"),
-                     "process": lambda: sweep(cfg, rpms, "all", executor="process")}, repeats)
-    return {"points": n_points, "balanced_serial": one, "serial": res["serial"], "process": res["process"],
-            "per_second_serial": n_points / res["serial"]["median"], "per_second_process": n_points / res["process"]["median"]}
+    runs = {f"{m} {e}": (lambda m=m, e=e: sweep(cfg, rpms, "all", executor=e, method=m))
+            for m in ("search", "continuation") for e in ("serial", "process")}
+    res = alternate(runs, repeats)
+    sets = sweep_sets(cfg, rpms, executor="serial")
+    ref = sweep(cfg, rpms, executor="serial", method="search")
+    counts = [(len(a["solutions"]), len(b["solutions"])) for a, b in zip(sets.points, ref)]
+    loads = [abs(x["bearing_load_N"] - y["bearing_load_N"]) for a, b in zip(sets.points, ref)
+             for x, y in zip(sorted(a["solutions"], key=lambda s: s["bearing_load_N"]),
+                             sorted(b["solutions"], key=lambda s: s["bearing_load_N"]))]
+    out = {"points": n_points, "balanced_serial": one, "checked": len(sets.checked_rpm),
+           "same_counts": all(a == b for a, b in counts), "fixed_points": sum(b for _, b in counts),
+           "max_load_difference": max(loads, default=0.0)}
+    for k, v in res.items():
+        out[k] = v
+        out[f"per_second {k}"] = n_points / v["median"]
+    return out
 
 
 # -- every fixed point, and branches ---------------------------------------------------------------------
@@ -896,15 +909,23 @@ def render(r: dict) -> str:
                    "in-process)." if "startup" in r else ""), ""]
     if "sweep" in r:
         s = r["sweep"]
-        out += [f"## Sweep throughput ({s['points']} speeds, one blade lost, with AB)", "",
+        sr, cs = s["search serial"]["median"], s["continuation serial"]["median"]
+        out += [f"## Sweep throughput ({s['points']} speeds, 5000-20000 rpm, one blade lost, with AB)", "",
                 f"One branch (balanced: Newton + eigenvalues), serial: {_s(s['balanced_serial'])} s for {s['points']} speeds.", "",
-                "Every fixed point (`--branch all`: the balanced state from the nonlinear clamped rotor, the pattern "
-                "grids and the deflated multistart of docs/fixed_points.md, eigenvalues of each; until 2026-12-14 a "
-                "gated multistart that took 0.065 s per speed serially and could miss states):", "",
-                "| executor | wall (s) | points per second |", "|---|---|---|",
-                f"| serial | {_s(s['serial'])} | {s['per_second_serial']:.1f} |",
-                f"| process pool ({m['cores']} workers) | {_s(s['process'])} | {s['per_second_process']:.1f} |", "",
-                f"Parallel / serial speed-up: **{s['serial']['median'] / s['process']['median']:.2f}x**.", ""]
+                "Every fixed point (`--branch all`), two methods side by side: `--method search`, the complete search "
+                "at every speed (the balanced state from the nonlinear clamped rotor, the pattern grids and the deflated "
+                "multistart of docs/fixed_points.md, eigenvalues of each), and `--method continuation` (the default), the "
+                f"complete search at {s['checked']} check speeds and every other speed read off the continued branches "
+                "(docs/fixed_points.md, Section 7):", "",
+                "| method | executor | wall (s) | points per second |", "|---|---|---|---|"]
+        out += [f"| {k.split()[0]} | {'process pool (' + str(m['cores']) + ' workers)' if k.endswith('process') else 'serial'} "
+                f"| {_s(s[k])} | {s['per_second ' + k]:.1f} |"
+                for k in ("search serial", "search process", "continuation serial", "continuation process")]
+        out += ["", f"Continuation / search, serial: **{sr / cs:.1f}x** faster; the pool's gain: search "
+                f"{sr / s['search process']['median']:.2f}x, continuation {cs / s['continuation process']['median']:.2f}x "
+                "(only the check speeds' searches run on the pool; the tracing is serial). "
+                f"The same set: {'the same count at every speed' if s['same_counts'] else 'COUNTS DIFFER'} "
+                f"({s['fixed_points']} fixed points), bearing loads within {s['max_load_difference']:.1e} N.", ""]
     if "fixed" in r:
         f = r["fixed"]
         out += ["## Every fixed point and branches (blade 3 lost, exact form)", "",

@@ -157,7 +157,8 @@ def _task_sweeps(s: _Setup) -> dict:
                           "blade 3 missing": [c["rpm"] for c in whirl_l["crossings"]]}
     f0 = float(camp_u["freq"][0].min())
     pts_no = analysis.sweep(one_no, g.sweep, executor="serial")
-    pts_ab = analysis.sweep(one, g.sweep, executor="serial")
+    sets_ab = analysis.sweep_sets(one, g.sweep, executor="serial")  # by continuation: its branches are Fig. 8's
+    pts_ab = sets_ab.points
     tab_no, tab_ab = experiments.branch_table(pts_no), experiments.branch_table(pts_ab)
     best = experiments.stable_fixed_point(pts_ab)
     ranges_ii = experiments.unstable_ranges(best["rpm"], [b != "none stable" for b in best["branch"]])
@@ -168,9 +169,7 @@ def _task_sweeps(s: _Setup) -> dict:
     no_best = {"rpm": tab_no["none"]["rpm"], "load": tab_no["none"]["load"], "tipmax": tab_no["none"]["tipmax"]}
     figs["fig10"] = figures.comparison(no_best, best, out / "fig10_comparison.png")
     grid_onset = experiments.balancing_onset(best["rpm"], np.where([b == "balanced" for b in best["branch"]], 1.0, np.nan))
-    from ..engine.branches import trace
-
-    bif = trace(one, "rpm", float(g.sweep[0]) if g.sweep[0] > 0 else 500.0, float(g.sweep[-1])).to_dict()
+    bif = sets_ab.branches.to_dict()
     figs["fig08_branches"] = figures.bifurcation_diagram(bif, out / "fig08_branches.png")
     return dict(figs=figs, ranges_u=ranges_u, ranges_l=ranges_l, campbell_crossings=campbell_crossings, f0=f0,
                 tab_ab=tab_ab, ranges_ii=ranges_ii, crossing=crossing, peak=peak, grid_onset=grid_onset,
