@@ -109,3 +109,28 @@ def test_write_report_default(tmp_path):
     text = path.read_text()
     assert "N_b = 8 blades" in text and "missing [3]" in text
     assert "disagree (3 typo, 2 modelling, 0 ours)" in text
+
+
+def test_the_random_point_does_not_depend_on_the_order_of_the_symbols():
+    """The numeric differences of the report are evaluated at a seeded random point; its values
+    must not follow a set's iteration order, which changes with each process's hash seed."""
+    syms = sorted(sp.symbols("R_h m_b c_d Omega k_s alpha beta gamma"), key=str)
+    a = cmp._random_point(syms, 7)
+    b = cmp._random_point(list(reversed(syms)), 7)
+    assert a == b
+
+
+def test_the_term_by_term_split_is_the_derivative_at_zero():
+    """eq12's ``_at_zero`` gives e and de/dx at the small coordinates = 0 exactly as diff and
+    xreplace do, for linear, quadratic, mixed and transcendental terms."""
+    from autobal.derive.check.eq12 import _at_zero
+
+    x, y, z, a, b = sp.symbols("x y z a b")
+    e = sp.expand(3 * a * x + b * x ** 2 + a * b * x * y + sp.sin(x) * a + sp.cos(y) * b + a ** 2 * sp.sin(z) + 5 * b
+                  + x * sp.cos(a) + y ** 3 * a + sp.exp(x) * y)
+    small = {x, y}
+    zero = {s: 0 for s in small}
+    at0, slopes = _at_zero(e, small)
+    assert at0 == e.xreplace(zero)
+    for s in small:
+        assert sp.simplify(slopes.get(s, sp.Integer(0)) - e.diff(s).xreplace(zero)) == 0

@@ -368,6 +368,7 @@ def _integral_values(symbols, values: dict) -> dict:
 def _random_point(symbols, seed: int) -> dict:
     """Random values (30 digits) for ``symbols``: plausible magnitudes, integrals consistent."""
     rng = random.Random(seed)
+    symbols = sorted(symbols, key=sp.default_sort_key)  # a set's order changes with each process's hash seed
     plain = [s for s in symbols if not parse_integral_symbol(s)]
     values = {s: sp.Float(rng.uniform(0.2, 2.0), 30) for s in plain}
     # integrals need R_h and the blade lengths

@@ -50,12 +50,14 @@ def split(rows, coords, ball_coords=()) -> Split:
     G = (E - M * sp.Matrix(qdd)).applyfunc(sp.expand)
     n = len(coords)
     C, K = sp.zeros(n, n), sp.zeros(n, n)
-    zero_small = {s: 0 for c in small for s in (c.q, c.qd)}
     pos = {c.q: i for i, c in enumerate(coords)}
-    for c in small:
-        C[:, pos[c.q]] = G.diff(c.qd).xreplace(zero_small)
-        K[:, pos[c.q]] = G.diff(c.q).xreplace(zero_small)
-    G0 = G.xreplace(zero_small)
+    where = {c.qd: (C, pos[c.q]) for c in small} | {c.q: (K, pos[c.q]) for c in small}
+    G0 = sp.zeros(n, 1)
+    for i in range(n):
+        G0[i], slopes = _at_zero(G[i], set(where))
+        for x, slope in slopes.items():
+            mat, j = where[x]
+            mat[i, j] = slope
     rest = G0
     zero_rates = {c.qd: 0 for c in ball}
     for c in ball:
@@ -64,6 +66,31 @@ def split(rows, coords, ball_coords=()) -> Split:
         rest = rest - col * c.qd
     F = -rest.applyfunc(sp.expand)
     return Split(tuple(coords), M.applyfunc(sp.expand), C.applyfunc(sp.expand), K.applyfunc(sp.expand), F)
+
+
+def _at_zero(e: sp.Expr, small: set) -> tuple[sp.Expr, dict]:
+    """(e, {x: de/dx}) at every x of ``small`` = 0, for an expanded sum ``e``: term by term, as
+    ``e.xreplace(zero)`` and ``e.diff(x).xreplace(zero)`` give them (the same expressions), ten
+    times faster than differentiating the whole sum once per coordinate."""
+    zero = {x: 0 for x in small}
+    const, slopes = [], {}
+    for term in sp.Add.make_args(e):
+        present = term.free_symbols & small
+        if not present:
+            const.append(term)
+            continue
+        if len(present) == 1:
+            (x,) = present
+            coeff, rest = term.as_independent(x, as_Add=False)
+            if rest == x:  # linear: the slope is its coefficient, nothing at zero
+                slopes.setdefault(x, []).append(coeff)
+                continue
+            if rest.is_Pow and rest.base == x and rest.exp.is_Integer and rest.exp >= 2:
+                continue  # x^k, k >= 2: zero, and so is its slope
+        for x in present:  # any other term: differentiated and evaluated
+            slopes.setdefault(x, []).append(term.diff(x).xreplace(zero))
+        const.append(term.xreplace(zero))
+    return sp.Add(*const), {x: sp.Add(*parts) for x, parts in slopes.items()}
 
 
 def _subsystem_coords(model: Model, kind: str):

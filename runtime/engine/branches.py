@@ -383,18 +383,15 @@ def trace(cfg: Config, param: str, lo: float, hi: float, rpm: float | None = Non
             searched.append((float(v), eqm.equilibria(model, p, "all" if lay.n_balls else "none")))
             if progress:
                 progress()
-    seeds, failed = _seeds(searched)
-    res = Result(param, lo, hi, par.rpm, [], model, par, failed_starts=failed)
-    if seeds:
-        scale_q = eqm._coordinate_scale(model, par.p(seeds[0][0]), lay, [e.q for _, e in seeds])
-        res.tracer = _Tracer(model, par, lo, hi, scale_q)
-        res.branches = _without_repeats(_trace_seeds(res.tracer, seeds, [], progress), res.tracer)
+    res = Result(param, lo, hi, par.rpm, [], model, par)
+    extend(res, searched, progress)
     return res
 
 
-def extend(res: Result, searched) -> int:
+def extend(res: Result, searched, progress=None) -> int:
     """Add to ``res`` the branches through the states of ``searched`` (as in ``trace``) that lie on
-    none of its branches; returns how many were added."""
+    none of its branches; returns how many were added.  The first seeds fix the scales of the
+    tracing (``_coordinate_scale``)."""
     seeds, failed = _seeds(searched)
     res.failed_starts += failed
     if not seeds:
@@ -404,8 +401,8 @@ def extend(res: Result, searched) -> int:
         res.tracer = _Tracer(res.model, res.par, res.value_from, res.value_to,
                              eqm._coordinate_scale(res.model, res.par.p(seeds[0][0]), lay, [e.q for _, e in seeds]))
     before = len(res.branches)
-    res.branches = res.branches + _without_repeats(_trace_seeds(res.tracer, seeds, res.branches, None), res.tracer,
-                                                   res.branches)
+    new = _trace_seeds(res.tracer, seeds, res.branches, progress)
+    res.branches = res.branches + _without_repeats(new, res.tracer, res.branches)
     return len(res.branches) - before
 
 
