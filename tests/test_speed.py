@@ -263,6 +263,37 @@ def test_jeffcott_closed_form_against_its_equation():
             assert closed["leading_peak_ratio"] < 1.0  # the lag alone always lowers the peak
 
 
+def test_jeffcott_ramp_in_the_rotor_frame_is_the_fixed_frame_equation():
+    """``Jeffcott.ramp`` integrates w = z e^(-i theta) with LSODA; the same ramp integrated for z
+    itself with DOP853 (an independent frame and method) gives the same peak and its speed."""
+    from scipy.integrate import solve_ivp
+
+    from autobal.runtime.studies import passage
+
+    rotor = passage.Jeffcott(0.1194, 24160.0, 2.98, 4.37e-4)
+    rate, lo, hi = 2000.0, 3500.0, 5500.0
+    run = rotor.ramp(rate, lo, hi)
+    m, k, c, U = rotor.mass, rotor.stiffness, rotor.damping, rotor.imbalance
+    alpha, w0 = rate * passage.RPM, lo * passage.RPM
+    t_end = (hi - lo) * passage.RPM / alpha
+
+    def f(t, y):
+        z, zd = y[0] + 1j * y[1], y[2] + 1j * y[3]
+        om, th = w0 + alpha * t, w0 * t + 0.5 * alpha * t * t
+        zdd = (U * (om * om - 1j * alpha) * np.exp(1j * th) - c * zd - k * z) / m
+        return [zd.real, zd.imag, zdd.real, zdd.imag]
+
+    z0 = U * w0 ** 2 / (k - m * w0 ** 2 + 1j * c * w0)
+    zd0 = 1j * w0 * z0
+    ts = np.linspace(0.0, t_end, int(t_end * 40 * hi / 60.0) + 2)
+    sol = solve_ivp(f, (0.0, t_end), [z0.real, z0.imag, zd0.real, zd0.imag], t_eval=ts, method="DOP853",
+                    rtol=1e-10, atol=1e-12 * abs(z0))
+    load = k * np.hypot(sol.y[0], sol.y[1])
+    i = int(np.argmax(load))
+    assert run["peak_bearing_load_N"] == pytest.approx(load[i], rel=1e-8)
+    assert run["rpm_at_peak"] == pytest.approx((w0 + alpha * ts[i]) / passage.RPM, abs=1e-6)
+
+
 def test_ramp_passage_matches_the_jeffcott_asymptotics(passages):
     """The model's ramps through its first critical speed (no balls, blade 3 lost) against the
     closed-form slow passage of the Jeffcott rotor of its lateral mode: the peak over the steady

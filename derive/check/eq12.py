@@ -45,10 +45,14 @@ def split(rows, coords, ball_coords=()) -> Split:
     balls = {c.q for c in ball_coords}
     small = [c for c in coords if c.q not in balls]
     ball = [c for c in coords if c.q in balls]
-    qdd = [c.qdd for c in coords]
-    M = E.jacobian(qdd)
-    G = (E - M * sp.Matrix(qdd)).applyfunc(sp.expand)
     n = len(coords)
+    # E is linear in q_dd: M's rows are its slopes there and G its value at q_dd = 0
+    M, G = sp.zeros(n, n), sp.zeros(n, 1)
+    col = {c.qdd: j for j, c in enumerate(coords)}
+    for i in range(n):
+        G[i], slopes = _at_zero(E[i], set(col))
+        for x, slope in slopes.items():
+            M[i, col[x]] = slope
     C, K = sp.zeros(n, n), sp.zeros(n, n)
     pos = {c.q: i for i, c in enumerate(coords)}
     where = {c.qd: (C, pos[c.q]) for c in small} | {c.q: (K, pos[c.q]) for c in small}

@@ -55,13 +55,12 @@ def _check_converged(result_solutions, where: str, payload: dict):
 
 
 def cmd_equilibrium(args) -> int:
-    from ..engine import analysis
-    from ..engine.results import Equilibria
+    from ..engine.rotor import Rotor
 
-    cfg = read_config(args.config)
+    rotor = Rotor(read_config(args.config))
     rpm = parse_rpm(args.rpm)
-    # Rotor.equilibria, with the search's progress bar on stderr when that is a terminal (BadRequest: exit 2)
-    result = Equilibria.from_dict(analysis.equilibrium_set(cfg, rpm, args.branch, progress=sys.stderr.isatty()))
+    # the search's progress bar on stderr when that is a terminal (BadRequest: exit 2)
+    result = rotor.equilibria(rpm, args.branch, progress=sys.stderr.isatty())
     payload = result.to_dict()
     _check_converged(payload["solutions"], f"equilibrium at {rpm:g} rpm", payload)
     lines = [f"{rpm:g} rpm"]
@@ -80,12 +79,12 @@ def cmd_equilibrium(args) -> int:
 
 def cmd_modes(args) -> int:
     from ..engine import analysis
-    cfg = read_config(args.config)
+    from ..engine.rotor import Rotor
+
+    rotor = Rotor(read_config(args.config))
     rpm = parse_rpm(args.rpm)
     try:
-        from ..engine.modal import modes_with_whirl
-
-        result = modes_with_whirl(cfg, rpm)  # analysis.modes plus per-mode whirl and damping
+        result = rotor.modes(rpm)
     except analysis.EquilibriumFailure as e:
         raise NumericalFailure(str(e), {"rpm": rpm, "converged": False}) from None
     whirl = {"forward": "F", "backward": "B", "none": "-"}
@@ -104,13 +103,14 @@ def cmd_modes(args) -> int:
 
 def cmd_min_damping(args) -> int:
     from ..engine import analysis
-    cfg = read_config(args.config)
-    rpm = parse_rpm(args.rpm)
     from ..engine.config import check_c_b_max
+    from ..engine.rotor import Rotor
 
+    rotor = Rotor(read_config(args.config))
+    rpm = parse_rpm(args.rpm)
     c_max = _checked(check_c_b_max, args.c_b_max, "--c-b-max")
     try:
-        res = analysis.min_damping(cfg, rpm, c_max)
+        res = rotor.min_damping(rpm, c_max)
     except analysis.EquilibriumFailure as e:
         raise NumericalFailure(str(e), {"rpm": rpm, "c_b_min": None, "possible": False, "converged": False}) from None
     d = res.to_dict()
@@ -125,23 +125,21 @@ def cmd_min_damping(args) -> int:
 def cmd_sweep(args) -> int:
     import numpy as np
 
-    from ..engine.analysis import sweep_sets
     from ..engine.continuation import branch_ends
-    from ..engine.results import Equilibria, Sweep
+    from ..engine.rotor import Rotor
 
-    cfg = read_config(args.config)
+    rotor = Rotor(read_config(args.config))
     a, b = parse_rpm(args.rpm_from, "--rpm-from"), parse_rpm(args.rpm_to, "--rpm-to")
     if not 1 <= args.steps <= 100_000:
         raise UserError("--steps must lie in 1..100000")
     out_dir = writable_dir(Path(args.out)) if args.out else None
     rpms = list(np.linspace(a, b, args.steps)) if args.steps > 1 else [a]
-    sets = sweep_sets(cfg, rpms, args.branch, executor=args.executor, scheduler=args.scheduler, progress=True,
-                      method=args.method)
-    points = sets.points
-    result = Sweep(tuple(Equilibria.from_dict(pt) for pt in points))
-    payload = dict(result.to_dict(), method="continuation" if sets.branches is not None else "search")
-    if sets.branches is not None:
-        payload["branches"] = branch_ends(sets.branches)
+    result, traced = rotor.sweep_sets(rpms, args.branch, executor=args.executor, scheduler=args.scheduler,
+                                      method=args.method, progress=True)
+    points = [pt.to_dict() for pt in result.points]
+    payload = dict(result.to_dict(), method="continuation" if traced is not None else "search")
+    if traced is not None:
+        payload["branches"] = branch_ends(traced)
     if out_dir is not None:
         with writing(out_dir):
             out_dir.mkdir(parents=True, exist_ok=True)
@@ -407,6 +405,7 @@ def cmd_basins(args) -> int:
 
 def cmd_branches(args) -> int:
     from ..engine import branches as brm
+    from ..engine.rotor import Rotor
 
     cfg = read_config(args.config)
     if args.param == "rpm":
@@ -444,7 +443,7 @@ def cmd_branches(args) -> int:
 
         bar = tqdm(desc="branches", file=sys.stderr, unit="step")
     try:
-        res = brm.trace(cfg, args.param, a, b, rpm, progress=bar.update if bar is not None else None)
+        res = Rotor(cfg).branches(args.param, a, b, rpm, progress=bar.update if bar is not None else None)
     finally:
         if bar is not None:
             bar.close()

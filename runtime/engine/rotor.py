@@ -47,29 +47,45 @@ class Rotor:
         """The parameter vector p at ``rpm`` (order of ``model.parameter_names``)."""
         return self.config.parameters(check_rpm(rpm), self.structure.present)
 
-    def equilibria(self, rpm: float, branch: str = "all") -> Equilibria:
-        """The fixed points at ``rpm``: ``branch`` is balanced, merged, opposed, all, or none (no balls)."""
-        return Equilibria.from_dict(analysis.equilibrium_set(self.config, check_rpm(rpm), branch))
+    def equilibria(self, rpm: float, branch: str = "all", *, progress: bool = False) -> Equilibria:
+        """The fixed points at ``rpm``: ``branch`` is balanced, merged, opposed, all, or none (no
+        balls).  ``progress``: the search's bar on stderr once it runs a while."""
+        return Equilibria.from_dict(analysis.equilibrium_set(self.config, check_rpm(rpm), branch, progress=progress))
 
-    def sweep(self, rpms, branch: str = "all", executor: str = "serial", method: str = "continuation") -> Sweep:
-        """``equilibria`` at each of ``rpms`` (``executor``: serial, process or dask; ``method``:
-        continuation or search, see ``analysis.sweep``)."""
-        points = analysis.sweep(self.config, [check_rpm(r, "rpms") for r in rpms], branch, executor, method=method)
-        return Sweep(tuple(Equilibria.from_dict(p) for p in points))
+    def sweep(self, rpms, branch: str = "all", *, executor: str = "process", scheduler: str | None = None,
+              method: str = "continuation", progress: bool = False) -> Sweep:
+        """``equilibria`` at each of ``rpms`` (``executor``: serial, process or dask, ``scheduler`` its
+        address; ``method``: continuation or search, see ``analysis.sweep``; each point's
+        ``found_by`` and the result's ``checked_rpm`` say which speeds were searched in full)."""
+        return self.sweep_sets(rpms, branch, executor=executor, scheduler=scheduler, method=method,
+                               progress=progress)[0]
+
+    def sweep_sets(self, rpms, branch: str = "all", *, executor: str = "process", scheduler: str | None = None,
+                   method: str = "continuation", progress: bool = False):
+        """(``Sweep``, the traced branches or None): ``sweep`` with the branches continuation followed."""
+        sets = analysis.sweep_sets(self.config, [check_rpm(r, "rpms") for r in rpms], branch, executor, scheduler,
+                                   progress, method)
+        return Sweep(tuple(Equilibria.from_dict(p) for p in sets.points)), sets.branches
 
     def modes(self, rpm: float) -> dict:
-        """Damped frequencies (Hz) and eigenvalues about the reference equilibrium (interface ``modes``)."""
-        return analysis.modes(self.config, check_rpm(rpm))
+        """Damped frequencies (Hz) and eigenvalues about the reference equilibrium, with each mode's
+        whirl and damping ratio (interface ``modes``; ``modal.modes_with_whirl``)."""
+        from .modal import modes_with_whirl
+
+        return modes_with_whirl(self.config, check_rpm(rpm))
 
     def min_damping(self, rpm: float, c_b_max: float = 1.0) -> analysis.MinDamping:
-        """The least ball damping c_b* (kg/s) for a stable balanced state at ``rpm``."""
+        """The least ball damping c_b* (kg/s) for a stable balanced state at ``rpm``, searched over
+        (0, ``c_b_max``]."""
         return analysis.min_damping(self.config, check_rpm(rpm), c_b_max)
 
-    def branches(self, param: str = "rpm", start: float = 1000.0, stop: float = 20000.0, rpm: float | None = None):
-        """Fixed-point branches continued in ``param`` over [start, stop] (``branches.Result``)."""
+    def branches(self, param: str = "rpm", start: float = 1000.0, stop: float = 20000.0, rpm: float | None = None, *,
+                 progress=None):
+        """Fixed-point branches continued in ``param`` over [start, stop] (``branches.Result``), the
+        speed held at ``rpm`` unless ``param`` is "rpm"; ``progress``: called once per start and branch."""
         from .branches import trace
 
-        return trace(self.config, param, start, stop, rpm)
+        return trace(self.config, param, start, stop, rpm, progress=progress)
 
     def simulate(self, rpm: float | None, t_end: float, events=(), ball_angles=None, rtol: float = 1e-6,
                  progress: bool = False, speed_profile=None, integrator: str | None = None) -> Simulation:

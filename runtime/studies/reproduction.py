@@ -305,9 +305,18 @@ TASKS = {"design": _task_design, "drag": _task_drag, "speed ramps": _speed_task(
          "regions I": _task_regions}
 
 
-def _compile(structure) -> None:
-    """A structure's library into the cache (emitted and compiled where it is missing)."""
-    analysis.model_of(structure)
+DRIVER = "the SUNDIALS driver"
+
+
+def _compile(piece) -> None:
+    """A structure's library, or the ``DRIVER``, into the cache (emitted and compiled where it is
+    missing), so that no two tasks build it at once."""
+    if piece == DRIVER:
+        from ..engine import direct
+
+        direct.available()  # said once by the tasks that need it, if it cannot be built
+        return
+    analysis.model_of(piece)
 
 
 def _run_task(job: tuple[str, _Setup]) -> tuple[dict, float]:
@@ -338,7 +347,7 @@ def run_paper(out: Path, fine: bool = False, executor: str = "process", progress
     say("models (compiled on first use)")
     structures = [c.structure for c in (setup.one, setup.one_no, analysis.no_ab(cfg), cfg,
                                         analysis.no_ab(cfg.replace(blades__missing=[3, 4])), cfg.replace(blades__missing=[3, 4]))]
-    run_pieces(_compile, structures, executor)  # into the cache, in parallel; then loaded here, once
+    run_pieces(_compile, [DRIVER] + structures, executor)  # into the cache, in parallel; then loaded here, once
     for st in structures:
         analysis.model_of(st)
     timings["models"] = time.perf_counter() - t_start
