@@ -17,6 +17,7 @@ import pytest
 
 from autobal.runtime.engine import analysis, modal
 from autobal.runtime.engine.config import defaults
+from autobal.runtime.engine.sweep import sweep
 from autobal.runtime.studies import experiments as studies, figures
 
 
@@ -64,8 +65,8 @@ def _drive(name, *args, **kw):
 def data():
     one = defaults().replace(blades__missing=[3])
     rpms = np.array([3000.0, 9000.0, 15000.0])
-    pts_no = analysis.sweep(analysis.no_ab(one), rpms, "all", "serial")
-    pts_ab = analysis.sweep(one, rpms, "all", "serial")
+    pts_no = sweep(analysis.no_ab(one), rpms, "all", "serial")
+    pts_ab = sweep(one, rpms, "all", "serial")
     events = [(0.05, 3)]
     sim_no = studies.blade_loss_run(analysis.no_ab(defaults()), 15000.0, 0.15, events)
     sim_ab = studies.blade_loss_run(defaults(), 15000.0, 0.15, events)

@@ -9,7 +9,7 @@ import numpy as np
 
 from autobal.runtime.engine.config import defaults
 from autobal.runtime.engine.executor import run_pieces
-from autobal.runtime.engine.analysis import sweep
+from autobal.runtime.engine.sweep import sweep
 
 
 def _square(x):

@@ -25,7 +25,7 @@ from autobal.runtime.engine import analysis
 from autobal.runtime.engine import equilibrium as eqm
 from autobal.runtime.engine import simulate as sim
 from autobal.runtime.engine.config import defaults
-from autobal.runtime.engine.analysis import sweep
+from autobal.runtime.engine.sweep import sweep
 
 from conftest import loaded, params
 

@@ -13,7 +13,7 @@ import json
 import numpy as np
 import pytest
 
-from autobal.runtime.engine import analysis
+from autobal.runtime.engine import sweep
 from autobal.runtime.engine import continuation as cont
 from autobal.runtime.engine.config import defaults
 
@@ -46,7 +46,7 @@ def _reference(cfg, rpms) -> list:
     """The complete search at every speed (kept for the tests that reuse it)."""
     key = (repr(cfg.values), tuple(rpms))
     if key not in _REFERENCE:
-        _REFERENCE[key] = analysis.sweep(cfg, rpms, executor="serial", method="search")
+        _REFERENCE[key] = sweep.sweep(cfg, rpms, executor="serial", method="search")
     return _REFERENCE[key]
 
 
@@ -58,7 +58,7 @@ def _reference(cfg, rpms) -> list:
 ])
 def test_continuation_gives_the_complete_search_set(label, cfg, n):
     rpms = list(np.linspace(3000.0, 20000.0, n))
-    sets = analysis.sweep_sets(cfg, rpms, executor="serial")
+    sets = sweep.sweep_sets(cfg, rpms, executor="serial")
     assert sets.branches is not None and sets.branches.branches
     read = [pt for pt in sets.points if pt["found_by"] == "continuation"]
     assert len(read) >= n // 2, f"{label}: only {len(read)} of {n} speeds were read off the branches"
@@ -72,7 +72,7 @@ def test_the_branches_carry_completeness_from_the_range_ends_alone(monkeypatch):
     met inside the range is still traced, so the set is the search's at every speed."""
     monkeypatch.setattr(cont, "CHECK_SPACING", 1e9)
     rpms = list(np.linspace(3000.0, 20000.0, 20))
-    sets = analysis.sweep_sets(ONE, rpms, executor="serial")
+    sets = sweep.sweep_sets(ONE, rpms, executor="serial")
     assert len(sets.checked_rpm) < 8, sets.checked_rpm
     assert not _differences(sets.points, _reference(ONE, rpms))
 
@@ -82,19 +82,19 @@ def test_a_guess_that_moves_sends_its_speed_to_the_complete_search(monkeypatch):
     0 every speed is searched in full, and the answer is still the search's."""
     monkeypatch.setattr(cont, "GUESS_DISTANCE", 0.0)
     rpms = list(np.linspace(9000.0, 14000.0, 6))
-    sets = analysis.sweep_sets(ONE, rpms, executor="serial")
+    sets = sweep.sweep_sets(ONE, rpms, executor="serial")
     assert {pt["found_by"] for pt in sets.points} == {"search"}
     assert sets.checked_rpm == rpms
     assert not _differences(sets.points, _reference(ONE, rpms))
 
 
 def test_few_speeds_and_other_branches_are_searched():
-    few = analysis.sweep_sets(ONE, [9000.0, 12000.0], executor="serial")
+    few = sweep.sweep_sets(ONE, [9000.0, 12000.0], executor="serial")
     assert few.branches is None and {pt["found_by"] for pt in few.points} == {"search"}
-    bal = analysis.sweep_sets(ONE, list(np.linspace(9000.0, 14000.0, 8)), "balanced", executor="serial")
+    bal = sweep.sweep_sets(ONE, list(np.linspace(9000.0, 14000.0, 8)), "balanced", executor="serial")
     assert bal.branches is None and all(s["branch"] == "balanced" for pt in bal.points for s in pt["solutions"])
     with pytest.raises(ValueError, match="method"):
-        analysis.sweep(ONE, [9000.0], method="guess")
+        sweep.sweep(ONE, [9000.0], method="guess")
 
 
 def test_check_speeds_and_events_are_requested_speeds():

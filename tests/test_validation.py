@@ -245,9 +245,9 @@ def test_cli_and_engine_share_the_speed_limit():
 
 def test_cli_and_engine_share_the_choices():
     from autobal.runtime.cli import verbs
-    from autobal.runtime.engine import analysis
+    from autobal.runtime.engine import sweep
 
-    assert verbs.SWEEP_METHODS == analysis.SWEEP_METHODS
+    assert verbs.SWEEP_METHODS == sweep.SWEEP_METHODS
     assert verbs.BRANCHES == cfgmod.BRANCHES
 
 

@@ -16,7 +16,7 @@ from .common import (MAX_RPM, NumericalFailure, UserError, parse_rpm, print_json
                      writable_dir, writing, wrote)
 
 BRANCHES = ("balanced", "merged", "opposed", "all", "none")
-SWEEP_METHODS = ("continuation", "search")  # analysis.SWEEP_METHODS, here so that --help needs no numpy
+SWEEP_METHODS = ("continuation", "search")  # sweep.SWEEP_METHODS, here so that --help needs no numpy
 
 
 def _checked(check, *args):

@@ -142,7 +142,7 @@ def equilibrium_sets(cfg: Config, rpms, executor: str = "serial", scheduler: str
 
     if not applies(cfg, rpms):
         raise ValueError("equilibrium_sets: fewer than MIN_SPEEDS speeds, a speed of 0 or no balls "
-                         "(search every speed: analysis.sweep(method='search'))")
+                         "(search every speed: sweep.sweep(method='search'))")
     search(check_speeds(speeds))
     res = trace(cfg, "rpm", speeds[0], speeds[-1], searched=sorted(searched.items()))
     for _ in range(MAX_ROUNDS):

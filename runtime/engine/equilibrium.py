@@ -246,7 +246,7 @@ class Deflation:
 
     scale: np.ndarray
     angles: list  # indices of periodic components
-    known: list = field(default_factory=list)  # grows only (+=); its array is rebuilt when it has
+    known: list = field(default_factory=list)  # grows only (+=): its array is rebuilt when it has grown
     _stacked: tuple = field(default=(0, None), init=False, repr=False)
 
     def _known_array(self, n: int) -> np.ndarray:

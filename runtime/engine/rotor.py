@@ -55,7 +55,7 @@ class Rotor:
     def sweep(self, rpms, branch: str = "all", *, executor: str = "process", scheduler: str | None = None,
               method: str = "continuation", progress: bool = False) -> Sweep:
         """``equilibria`` at each of ``rpms`` (``executor``: serial, process or dask, ``scheduler`` its
-        address; ``method``: continuation or search, see ``analysis.sweep``; each point's
+        address; ``method``: continuation or search, see ``sweep.sweep``; each point's
         ``found_by`` and the result's ``checked_rpm`` say which speeds were searched in full)."""
         return self.sweep_sets(rpms, branch, executor=executor, scheduler=scheduler, method=method,
                                progress=progress)[0]
@@ -63,7 +63,9 @@ class Rotor:
     def sweep_sets(self, rpms, branch: str = "all", *, executor: str = "process", scheduler: str | None = None,
                    method: str = "continuation", progress: bool = False):
         """(``Sweep``, the traced branches or None): ``sweep`` with the branches continuation followed."""
-        sets = analysis.sweep_sets(self.config, [check_rpm(r, "rpms") for r in rpms], branch, executor, scheduler,
+        from .sweep import sweep_sets
+
+        sets = sweep_sets(self.config, [check_rpm(r, "rpms") for r in rpms], branch, executor, scheduler,
                                    progress, method)
         return Sweep(tuple(Equilibria.from_dict(p) for p in sets.points)), sets.branches
 

@@ -429,7 +429,7 @@ def sweep_throughput(n_points: int = 200, repeats: int = 3) -> dict:
     all) by the complete search at every speed against continuation (``--method``), each serial
     and on the process pool, side by side; and whether the two methods give the same set."""
     from ..engine.config import defaults
-    from ..engine.analysis import sweep, sweep_sets
+    from ..engine.sweep import sweep, sweep_sets
 
     cfg = defaults().replace(blades__missing=[3])
     rpms = np.linspace(5000, 20000, n_points)

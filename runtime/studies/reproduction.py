@@ -20,6 +20,7 @@ from . import experiments, figures
 from ..engine import equilibrium as eqm
 from ..engine import modal
 from ..engine.config import Config, defaults
+from ..engine.sweep import sweep, sweep_sets
 
 
 @dataclass(frozen=True)
@@ -156,8 +157,8 @@ def _task_sweeps(s: _Setup) -> dict:
     campbell_crossings = {"undamaged": [c["rpm"] for c in whirl_u["crossings"]],
                           "blade 3 missing": [c["rpm"] for c in whirl_l["crossings"]]}
     f0 = float(camp_u["freq"][0].min())
-    pts_no = analysis.sweep(one_no, g.sweep, executor="serial")
-    sets_ab = analysis.sweep_sets(one, g.sweep, executor="serial")  # by continuation: its branches are Fig. 8's
+    pts_no = sweep(one_no, g.sweep, executor="serial")
+    sets_ab = sweep_sets(one, g.sweep, executor="serial")  # by continuation: its branches are Fig. 8's
     pts_ab = sets_ab.points
     tab_no, tab_ab = experiments.branch_table(pts_no), experiments.branch_table(pts_ab)
     best = experiments.stable_fixed_point(pts_ab)
@@ -185,8 +186,8 @@ def _task_drag(s: _Setup) -> dict:
     for cd in g.drags:
         c_ab, c_no = one.replace(blades__drag=cd), one_no.replace(blades__drag=cd)
         sw = g.sweep[::2] if not s.fine else g.sweep[::4]
-        p_no = analysis.sweep(c_no, sw, executor="serial")
-        p_ab = analysis.sweep(c_ab, sw, executor="serial")
+        p_no = sweep(c_no, sw, executor="serial")
+        p_ab = sweep(c_ab, sw, executor="serial")
         t_no = experiments.branch_table(p_no)["none"]
         curves[cd] = ({"rpm": t_no["rpm"], "tipmax": t_no["tipmax"]}, experiments.stable_fixed_point(p_ab))
     figs["fig12"] = figures.tipmax_vs_drag(curves, out / "fig12_tipmax_vs_drag.png")
