@@ -10,11 +10,19 @@ import atexit
 import functools
 import os
 import shutil
+import signal
 import tempfile
 
 _CACHE = tempfile.mkdtemp(prefix="autobal-test-cache-")
 os.environ["AUTOBAL_CACHE_DIR"] = _CACHE
 atexit.register(shutil.rmtree, _CACHE, True)
+
+# A suite started in the background (nohup, `cmd &` in a shell without job control) inherits SIGINT,
+# SIGQUIT and SIGHUP ignored, and so would every command line it starts, which then rightly keeps them
+# ignored: the interrupt tests signal those commands, so the suite starts them with the defaults.
+for _sig in (signal.SIGINT, signal.SIGQUIT, signal.SIGHUP):
+    if signal.getsignal(_sig) == signal.SIG_IGN:
+        signal.signal(_sig, signal.default_int_handler if _sig == signal.SIGINT else signal.SIG_DFL)
 
 import numpy as np
 import pytest

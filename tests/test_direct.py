@@ -300,6 +300,7 @@ def test_progress_moves_during_a_phase_and_ctrl_c_stops_it_in_c(step):
     there (KeyboardInterrupt from Ctrl-C) stops the run inside C and is re-raised."""
     cfg = defaults().replace(blades__missing=[3])
     model, p, x0 = _state(cfg)
+    step(model, p, x0, 0.0, 1e-3, sim.grid_step(RPM, 40), 1e-10)  # the driver built and loaded: not timed below
     seen = []
     t = time.perf_counter()
     step(model, p, x0, 0.0, 0.2, sim.grid_step(RPM, 40), 1e-10, progress=seen.append)
